@@ -1,0 +1,69 @@
+"""Payload dynamics of SPEC section 2: tau(m) = tau0 + m b, evaluated over whole trajectories.
+
+`tau0` is the RNEA of the arm plus Gaz friction; `b` is the torque of a 1 kg point mass at the TCP
+(gravity and inertial forces), i.e. RNEA(arm + 1 kg) - RNEA(arm). Both are computed in one batched
+`pin.rneaInParallel` call per model, never a Python loop over samples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from pipeline.core.robot import TAU_MAX, Panda, friction_torque, load_panda
+
+RELATIVE_SLACK = 1e-3  # SPEC 6.3: relative slack on velocity, acceleration and torque limits
+
+
+class PayloadDynamics:
+    """Batched affine torque model of the Panda carrying a TCP point mass."""
+
+    def __init__(self, panda: Panda | None = None, num_threads: int = 1, pool_size: int = 1):
+        self.panda = panda or load_panda()
+        self.num_threads = num_threads
+        self._pool_arm = pin.ModelPool(self.panda.model, pool_size)
+        self._pool_unit = pin.ModelPool(self.panda.model_unit_payload, pool_size)
+
+    def affine_torque(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(tau0, b), each (N, 7), for states of shape (N, 7): tau(m) = tau0 + m * b."""
+        q_t = np.ascontiguousarray(np.atleast_2d(q).T, dtype=float)
+        qd_t = np.ascontiguousarray(np.atleast_2d(qd).T, dtype=float)
+        qdd_t = np.ascontiguousarray(np.atleast_2d(qdd).T, dtype=float)
+        rigid = pin.rneaInParallel(self.num_threads, self._pool_arm, q_t, qd_t, qdd_t)
+        unit = pin.rneaInParallel(self.num_threads, self._pool_unit, q_t, qd_t, qdd_t)
+        tau0 = rigid.T + friction_torque(qd_t.T)
+        b = (unit - rigid).T
+        return tau0, b
+
+    def torque(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, payload_kg: float) -> np.ndarray:
+        tau0, b = self.affine_torque(q, qd, qdd)
+        return tau0 + payload_kg * b
+
+
+def sample_and_midpoint_states(t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray):
+    """States at which SPEC 6.6 checks torque: every sample (with its qdd) followed by every interval
+    midpoint ((q_i+q_i+1)/2, (qd_i+qd_i+1)/2, a_i) with a_i = (qd_i+1 - qd_i)/dt."""
+    dt = np.diff(t)[:, None]
+    a = np.diff(qd, axis=0) / dt
+    qm = 0.5 * (q[1:] + q[:-1])
+    qdm = 0.5 * (qd[1:] + qd[:-1])
+    return np.vstack([q, qm]), np.vstack([qd, qdm]), np.vstack([qdd, a])
+
+
+def max_supported_payload(tau0: np.ndarray, b: np.ndarray, tau_max: np.ndarray = TAU_MAX) -> float:
+    """Largest m >= 0 with |tau0 + m b| <= tau_max everywhere (SPEC section 2); -1 if m = 0 fails.
+
+    Each element bounds m from above by (tau_max - tau0)/b where b > 0 and by (-tau_max - tau0)/b
+    where b < 0; elements with b == 0 do not depend on m."""
+    if np.any(np.abs(tau0) > tau_max):
+        return -1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        upper = np.where(b > 0, (tau_max - tau0) / b, np.where(b < 0, (-tau_max - tau0) / b, np.inf))
+    return float(np.min(upper))
+
+
+def trajectory_max_payload(dynamics: PayloadDynamics, t, q, qd, qdd) -> float:
+    """Exact maximum supported payload of a trajectory, over samples and interval midpoints."""
+    states = sample_and_midpoint_states(np.asarray(t), np.asarray(q), np.asarray(qd), np.asarray(qdd))
+    tau0, b = dynamics.affine_torque(*states)
+    return max_supported_payload(tau0, b)

@@ -1,0 +1,106 @@
+"""Collision scene of SPEC sections 1 and 3: Panda self-collision (SRDF-filtered) plus box obstacles.
+
+Geometry is coal (through Pinocchio's GeometryModel); batches of configurations are checked with
+`pin.computeCollisionsInParallel` over a GeometryPool.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from pipeline.core.robot import Panda, load_panda
+
+MAX_INTERPOLATION_STEP = 0.05  # rad, max-norm spacing of collision checks between samples (SPEC 6.7)
+BASE_LINK_PREFIX = "panda_link0"  # never checked against obstacles (SPEC 3)
+
+
+@dataclass(frozen=True)
+class Box:
+    center: tuple[float, float, float]
+    half_extents: tuple[float, float, float]
+    quaternion_xyzw: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+
+    def placement(self) -> pin.SE3:
+        x, y, z, w = self.quaternion_xyzw
+        quat = pin.Quaternion(w, x, y, z)
+        quat.normalize()
+        return pin.SE3(quat.matrix(), np.asarray(self.center, dtype=float))
+
+    def inflated(self, margin: float) -> "Box":
+        return Box(self.center, tuple(h + margin for h in self.half_extents), self.quaternion_xyzw)
+
+    def to_json(self) -> dict:
+        return {
+            "center": list(self.center),
+            "half_extents": list(self.half_extents),
+            "quaternion_xyzw": list(self.quaternion_xyzw),
+        }
+
+
+@dataclass
+class CollisionScene:
+    """The Panda among `obstacles` (the table first). `margin` inflates every obstacle, for planners
+    that want clearance; the validator always uses margin 0."""
+
+    obstacles: list[Box]
+    margin: float = 0.0
+    panda: Panda = field(default_factory=load_panda)
+    num_threads: int = 1
+
+    def __post_init__(self):
+        model = self.panda.model
+        geom = self.panda.collision_model.copy()
+        robot_ids = [i for i, g in enumerate(geom.geometryObjects) if not g.name.startswith(BASE_LINK_PREFIX)]
+        for k, box in enumerate(self.obstacles):
+            b = box.inflated(self.margin) if self.margin else box
+            obj = pin.GeometryObject(f"obstacle_{k}", 0, 0, b.placement(), coal.Box(*(2.0 * np.asarray(b.half_extents))))
+            oid = geom.addGeometryObject(obj)
+            for rid in robot_ids:
+                geom.addCollisionPair(pin.CollisionPair(rid, oid))
+        self.geometry_model = geom
+        self._data = model.createData()
+        self._geom_data = geom.createData()
+        self._pool = None
+
+    def in_collision(self, q: np.ndarray) -> bool:
+        return bool(pin.computeCollisions(self.panda.model, self._data, self.geometry_model, self._geom_data,
+                                          np.asarray(q, dtype=float), True))
+
+    def colliding_pair(self, q: np.ndarray) -> tuple[str, str] | None:
+        """Names of the first colliding pair at q, or None."""
+        pin.computeCollisions(self.panda.model, self._data, self.geometry_model, self._geom_data,
+                              np.asarray(q, dtype=float), True)
+        for k, res in enumerate(self._geom_data.collisionResults):
+            if res.isCollision():
+                pair = self.geometry_model.collisionPairs[k]
+                objs = self.geometry_model.geometryObjects
+                return objs[pair.first].name, objs[pair.second].name
+        return None
+
+    def in_collision_batch(self, qs: np.ndarray) -> np.ndarray:
+        """Boolean collision flag for each row of qs (B, 7), checked in one parallel call."""
+        qs = np.atleast_2d(qs)
+        if self._pool is None:
+            self._pool = pin.GeometryPool(self.panda.model, self.geometry_model, 1)
+        res = pin.computeCollisionsInParallel(self.num_threads, self._pool,
+                                              np.ascontiguousarray(qs.T, dtype=float), True, False)
+        return np.asarray(res, dtype=bool)
+
+
+def densify(q: np.ndarray, max_step: float = MAX_INTERPOLATION_STEP) -> np.ndarray:
+    """Samples plus linear interpolations between consecutive samples, no two consecutive points more
+    than `max_step` apart in max-norm (SPEC 6.7). Keeps every original sample."""
+    q = np.asarray(q, dtype=float)
+    if len(q) < 2:
+        return q.copy()
+    gaps = np.max(np.abs(np.diff(q, axis=0)), axis=1)
+    steps = np.maximum(1, np.ceil(gaps / max_step - 1e-12).astype(int))
+    pieces = [q[:1]]
+    for i, n in enumerate(steps):
+        s = (np.arange(1, n + 1) / n)[:, None]
+        pieces.append(q[i] + s * (q[i + 1] - q[i]))
+    return np.vstack(pieces)

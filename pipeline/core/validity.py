@@ -1,0 +1,117 @@
+"""The one definition of a valid trajectory: SPEC section 6, conditions 1-7 in order.
+
+`check_trajectory` returns the first failed condition with a human-readable reason. Nothing else in
+the project decides success.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.core.dynamics import RELATIVE_SLACK, PayloadDynamics, max_supported_payload, sample_and_midpoint_states
+from pipeline.core.robot import NDOF, Q_MAX, Q_MIN, QD_MAX, QDD_MAX, TAU_MAX
+from pipeline.core.scene import CollisionScene, densify
+from pipeline.core.tasks import Task
+
+ENDPOINT_POSITION_TOL = 1e-3  # rad
+ENDPOINT_VELOCITY_TOL = 1e-2  # rad/s
+ENDPOINT_ACCELERATION_TOL = 0.1  # rad/s^2
+INTEGRATION_ABS_TOL = 1e-6  # rad
+
+
+@dataclass(frozen=True)
+class Verdict:
+    valid: bool
+    condition: int  # 0 when valid, else the SPEC 6 item that failed first
+    reason: str
+    max_payload_kg: float | None = None  # exact label when conditions 1 passed
+
+    def __bool__(self) -> bool:
+        return self.valid
+
+
+def _fail(condition: int, reason: str, label: float | None = None) -> Verdict:
+    return Verdict(False, condition, reason, label)
+
+
+def _worst(ratio: np.ndarray) -> tuple[int, float]:
+    j = int(np.argmax(np.max(ratio, axis=0)))
+    return j + 1, float(np.max(ratio))
+
+
+class Validator:
+    """Checks trajectories against SPEC section 6. Holds the dynamics model; scenes are per task."""
+
+    def __init__(self, dynamics: PayloadDynamics | None = None):
+        self.dynamics = dynamics or PayloadDynamics()
+
+    def check(self, task: Task, t, q, qd, qdd, payload_kg: float | None = None,
+              scene: CollisionScene | None = None) -> Verdict:
+        m = task.payload_kg if payload_kg is None else float(payload_kg)
+        try:
+            t = np.asarray(t, dtype=float)
+            q, qd, qdd = (np.asarray(x, dtype=float) for x in (q, qd, qdd))
+        except (TypeError, ValueError):
+            return _fail(1, "trajectory arrays are ragged or not numeric")
+        # 1. shapes, finiteness, time
+        n = len(t) if t.ndim == 1 else -1
+        if n < 2 or any(x.shape != (n, NDOF) for x in (q, qd, qdd)):
+            return _fail(1, f"shapes: t {t.shape}, q {q.shape}, qd {qd.shape}, qdd {qdd.shape}; need N x 7, N >= 2")
+        if not all(np.all(np.isfinite(x)) for x in (t, q, qd, qdd)):
+            return _fail(1, "non-finite values")
+        if not np.all(np.diff(t) > 0):
+            return _fail(1, "time not increasing")
+
+        states = sample_and_midpoint_states(t, q, qd, qdd)
+        tau0, b = self.dynamics.affine_torque(*states)
+        label = max_supported_payload(tau0, b)
+
+        # 2. endpoints, rest to rest
+        if (np.max(np.abs(q[0] - task.start)) > ENDPOINT_POSITION_TOL
+                or np.max(np.abs(q[-1] - task.goal)) > ENDPOINT_POSITION_TOL):
+            return _fail(2, "endpoint position", label)
+        for k in (0, -1):
+            if np.max(np.abs(qd[k])) > ENDPOINT_VELOCITY_TOL or np.max(np.abs(qdd[k])) > ENDPOINT_ACCELERATION_TOL:
+                return _fail(2, "endpoint not at rest", label)
+
+        # 3. limits at every sample
+        if np.any(q < Q_MIN) or np.any(q > Q_MAX):
+            return _fail(3, "position limit", label)
+        lim = 1.0 + RELATIVE_SLACK
+        if np.any(np.abs(qd) > QD_MAX * lim):
+            j, r = _worst(np.abs(qd) / QD_MAX)
+            return _fail(3, f"velocity limit joint {j} ({r:.3f}x)", label)
+        if np.any(np.abs(qdd) > QDD_MAX * lim):
+            j, r = _worst(np.abs(qdd) / QDD_MAX)
+            return _fail(3, f"acceleration limit joint {j} ({r:.3f}x)", label)
+
+        # 4. positions integrate velocities (trapezoid rule, tight bound)
+        dt = np.diff(t)[:, None]
+        residual = np.abs(np.diff(q, axis=0) - dt * 0.5 * (qd[1:] + qd[:-1]))
+        bound = QDD_MAX * dt**2 / 4.0 * lim + INTEGRATION_ABS_TOL
+        if np.any(residual > bound):
+            return _fail(4, f"positions do not integrate velocities ({np.max(residual / bound):.2f}x the bound)", label)
+
+        # 5. accelerations implied by the velocities
+        a = np.diff(qd, axis=0) / dt
+        if np.any(np.abs(a) > QDD_MAX * lim):
+            j, r = _worst(np.abs(a) / QDD_MAX)
+            return _fail(5, f"acceleration limit (between samples) joint {j} ({r:.3f}x)", label)
+
+        # 6. torque at samples, then at interval midpoints
+        tau = np.abs(tau0 + m * b)
+        for name, part in (("samples", slice(0, n)), ("midpoints", slice(n, None))):
+            if np.any(tau[part] > TAU_MAX * lim):
+                j, r = _worst(tau[part] / TAU_MAX)
+                return _fail(6, f"torque limit joint {j} at {name} ({r:.3f}x)", label)
+
+        # 7. collisions at samples and interpolations <= 0.05 rad apart
+        scene = scene or CollisionScene(list(task.obstacles))
+        dense = densify(q)
+        hits = scene.in_collision_batch(dense)
+        if np.any(hits):
+            pair = scene.colliding_pair(dense[int(np.argmax(hits))])
+            return _fail(7, f"collision {pair}", label)
+        return Verdict(True, 0, "", label)
