@@ -35,6 +35,11 @@ class PayloadDynamics:
         b = (unit - rigid).T
         return tau0, b
 
+    def rigid_body_torque(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, payload_kg: float) -> np.ndarray:
+        """RNEA of the arm carrying the payload, without friction: (N, 7)."""
+        tau0, b = self.affine_torque(q, qd, qdd)
+        return tau0 - friction_torque(np.atleast_2d(qd)) + payload_kg * b
+
     def torque(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, payload_kg: float) -> np.ndarray:
         tau0, b = self.affine_torque(q, qd, qdd)
         return tau0 + payload_kg * b

@@ -1,0 +1,140 @@
+"""Stage `plan`: collision-free joint-space paths by OMPL RRTConnect, simplified and densified.
+
+Deterministic for a seed: termination is bounded by iteration counts (never wall-clock) and OMPL's
+generator is seeded once per process (`seed_process`), so each worker process plans one shard.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from ompl import base as ob
+from ompl import geometric as og
+from ompl import util as ou
+
+from pipeline.core.robot import NDOF, Q_MAX, Q_MIN
+from pipeline.core.scene import CollisionScene, densify
+from pipeline.core.tasks import Task
+
+_SEEDED: list[int] = []
+
+
+def seed_process(seed: int) -> None:
+    """Seed OMPL's global generator; allowed once per process, before OMPL samples anything."""
+    if _SEEDED:
+        if _SEEDED[0] != seed:
+            raise RuntimeError(f"OMPL already seeded with {_SEEDED[0]} in this process; plan each seed in its own process")
+        return
+    ou.setLogLevel(ou.LogLevel.LOG_ERROR)
+    ou.RNG.setSeed(int(seed) % (2**31 - 1) or 1)
+    _SEEDED.append(seed)
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    max_iterations: int = 20_000  # RRTConnect iterations before giving up
+    simplify_iterations: int = 60  # termination checks granted to the path simplifier
+    range_rad: float = 0.0  # RRTConnect extension length (0 = OMPL's default)
+    resolution_rad: float = 0.02  # motion-validation step, as a length in joint space (L2)
+    clearance_m: float = 0.01  # obstacles inflated by this for planning only
+    densify_rad: float = 0.05  # max-norm spacing of the returned waypoints
+
+
+@dataclass
+class PlannedPath:
+    waypoints: np.ndarray | None  # (K, 7) or None on failure
+    iterations: int
+    failure: str = ""
+
+
+class _CountingCondition:
+    def __init__(self, limit: int):
+        self.limit, self.count = limit, 0
+
+    def __call__(self) -> bool:
+        self.count += 1
+        return self.count > self.limit
+
+
+def _set_state(state, q) -> None:
+    for i in range(NDOF):
+        state[i] = float(q[i])
+
+
+def plan_path(task: Task, config: PlannerConfig = PlannerConfig(), scene: CollisionScene | None = None) -> PlannedPath:
+    """RRTConnect from task.start to task.goal against the task's obstacles (inflated by clearance)."""
+    scene = scene or CollisionScene(list(task.obstacles), margin=config.clearance_m)
+    if scene.in_collision(task.start):
+        return PlannedPath(None, 0, "start in collision (with planning clearance)")
+    if scene.in_collision(task.goal):
+        return PlannedPath(None, 0, "goal in collision (with planning clearance)")
+
+    space = ob.RealVectorStateSpace(NDOF)
+    bounds = ob.RealVectorBounds(NDOF)
+    for i in range(NDOF):
+        bounds.setLow(i, float(Q_MIN[i]))
+        bounds.setHigh(i, float(Q_MAX[i]))
+    space.setBounds(bounds)
+    ss = og.SimpleSetup(space)
+    buf = np.empty(NDOF)
+
+    def is_valid(state) -> bool:
+        for i in range(NDOF):
+            buf[i] = state[i]
+        return not scene.in_collision(buf)
+
+    ss.setStateValidityChecker(is_valid)
+    si = ss.getSpaceInformation()
+    si.setStateValidityCheckingResolution(config.resolution_rad / space.getMaximumExtent())
+    start, goal = space.allocState(), space.allocState()
+    _set_state(start, task.start)
+    _set_state(goal, task.goal)
+    ss.setStartAndGoalStates(start, goal)
+    planner = og.RRTConnect(si)
+    if config.range_rad > 0:
+        planner.setRange(config.range_rad)
+    ss.setPlanner(planner)
+
+    cond = _CountingCondition(config.max_iterations)
+    ss.solve(ob.PlannerTerminationCondition(cond))
+    if not ss.haveExactSolutionPath():
+        return PlannedPath(None, cond.count, f"no path within {config.max_iterations} iterations")
+    ss.simplifySolution(ob.PlannerTerminationCondition(_CountingCondition(config.simplify_iterations)))
+    path = ss.getSolutionPath()
+    states = path.getStates()
+    raw = np.array([[s[i] for i in range(NDOF)] for s in states])
+    raw[0], raw[-1] = task.start, task.goal
+    return PlannedPath(smooth_path(raw, scene, config.densify_rad), cond.count)
+
+
+def arc_length_spline(waypoints: np.ndarray):
+    """Clamped cubic spline through waypoints, parameterized by normalized arc length; None if degenerate."""
+    from scipy.interpolate import CubicSpline
+
+    seg = np.linalg.norm(np.diff(waypoints, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-9])
+    waypoints, seg = waypoints[keep], seg[keep[1:]]
+    if len(waypoints) < 2:
+        return None
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    return CubicSpline(s / s[-1], waypoints, bc_type="clamped")
+
+
+def smooth_path(raw: np.ndarray, scene: CollisionScene, step: float, max_rounds: int = 6) -> np.ndarray:
+    """Dense samples (<= step apart) of a smooth spline through the simplified waypoints that stays
+    collision-free; segments of the polyline are subdivided until it does, which converges to the
+    checked polyline itself (returned densified if smoothing never clears)."""
+    knots = np.asarray(raw, dtype=float)
+    for _ in range(max_rounds):
+        spline = arc_length_spline(knots)
+        if spline is None:
+            break
+        coarse = spline(np.linspace(0.0, 1.0, 200))
+        dense = densify(coarse, step)
+        lo_hi = np.all((dense >= Q_MIN) & (dense <= Q_MAX))
+        if lo_hi and not np.any(scene.in_collision_batch(densify(dense, step / 2))):
+            return dense
+        mids = 0.5 * (knots[1:] + knots[:-1])
+        knots = np.vstack([np.column_stack([knots[:-1], mids]).reshape(-1, NDOF), knots[-1:]])
+    return densify(np.asarray(raw, dtype=float), step)
