@@ -65,10 +65,12 @@ def _set_state(state, q) -> None:
 def plan_path(task: Task, config: PlannerConfig = PlannerConfig(), scene: CollisionScene | None = None) -> PlannedPath:
     """RRTConnect from task.start to task.goal against the task's obstacles (inflated by clearance)."""
     scene = scene or CollisionScene(list(task.obstacles), margin=config.clearance_m)
+    if scene.margin > 0 and (scene.in_collision(task.start) or scene.in_collision(task.goal)):
+        scene = CollisionScene(list(task.obstacles))  # endpoints inside the clearance: plan without it
     if scene.in_collision(task.start):
-        return PlannedPath(None, 0, "start in collision (with planning clearance)")
+        return PlannedPath(None, 0, "start in collision")
     if scene.in_collision(task.goal):
-        return PlannedPath(None, 0, "goal in collision (with planning clearance)")
+        return PlannedPath(None, 0, "goal in collision")
 
     space = ob.RealVectorStateSpace(NDOF)
     bounds = ob.RealVectorBounds(NDOF)

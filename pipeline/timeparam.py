@@ -9,6 +9,7 @@ exact label is computed afterwards anyway (stage `label`).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,7 +21,7 @@ from pipeline.core.dynamics import PayloadDynamics
 from pipeline.core.retime import kinematic_stretch_factor, stretch
 from pipeline.core.robot import QD_MAX, QDD_MAX, TAU_MAX, friction_torque
 
-ta.setup_logging("WARNING")
+logging.getLogger("toppra").setLevel(logging.ERROR)  # failures are returned as None and counted
 FRICTION_BOUND = np.max(np.abs(friction_torque(np.linspace(-1.0, 1.0, 2001)[:, None] * QD_MAX)), axis=0)
 
 
