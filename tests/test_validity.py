@@ -363,22 +363,22 @@ def test_condition_5_zigzag_velocity(validator, spec_tasks):
 
 
 def test_condition_5_single_velocity_bump(validator, spec_tasks):
-    """Bumping one velocity by 0.45 qdd_max dt moves two trapezoid residuals by 0.225 qdd_max dt^2 (< the
-    0.25 bound) and each neighbouring implied acceleration by 0.45 qdd_max; an interval already at
-    0.6 qdd_max then exceeds the limit."""
-    task = spec_tasks["h424242-0001"]
-    t, q, qd, qdd = quintic(task.start, task.goal, 1.5, 301)
-    dt = t[1] - t[0]
-    a = np.diff(qd, axis=0) / dt
-    j = int(np.argmax(np.max(np.abs(a), axis=0) / QDD_MAX))
-    i = int(np.argmax(np.abs(a[:, j])))  # interval with the largest implied acceleration of joint j
-    assert np.abs(a[i, j]) > 0.6 * QDD_MAX[j] * 0  # sanity: the bump below is sized relative to a[i, j]
-    need = 1.05 * QDD_MAX[j] - abs(a[i, j])  # push |a_i| to 1.05 qdd_max
-    bump = np.sign(a[i, j]) * need * dt
-    assert abs(bump) <= 0.48 * QDD_MAX[j] * dt or pytest.skip("trajectory too slow for a single bump")
-    qd[i + 1, j] += bump
-    v = validator.check(task, t, q, qd, qdd)
-    expect_fail(v, 5, "between samples", f"joint {j + 1}")
+    """Joint 7 of the reference trajectory already accelerates at ~0.97 qdd_max; bumping one velocity
+    sample pushes the implied acceleration of the steepest interval to 1.02 qdd_max while the trapezoid
+    residuals stay within the condition-4 bound and the velocities within their limits."""
+    t, q, qd, qdd = valid_row("h424242-0000")
+    j = 6
+    dt = np.diff(t)
+    a = np.diff(qd[:, j]) / dt
+    i = int(np.argmax(np.abs(a)))
+    assert 0.9 * QDD_MAX[j] < abs(a[i]) <= QDD_MAX[j]
+    qd[i + 1, j] += np.sign(a[i]) * (1.02 * QDD_MAX[j] - abs(a[i])) * dt[i]
+    # preconditions, computed here: conditions 3 and 4 still hold
+    assert np.all(np.abs(qd) <= QD_MAX)
+    residual = np.abs(np.diff(q, axis=0) - dt[:, None] * 0.5 * (qd[1:] + qd[:-1]))
+    assert np.all(residual <= QDD_MAX * dt[:, None] ** 2 / 4)
+    v = validator.check(spec_tasks["h424242-0000"], t, q, qd, qdd)
+    expect_fail(v, 5, "between samples", "joint 7", "1.020x")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -469,21 +469,6 @@ def test_condition_7_box_on_path(validator, spec_tasks):
     expect_valid(validator.check(clear, t, q, qd, qdd))
 
 
-def test_condition_7_rotated_box(validator, spec_tasks):
-    # a thin slab that misses the TCP when axis-aligned along y, hits it when yawed by 90 degrees
-    task = spec_tasks["h424242-0000"]
-    t, q, qd, qdd = valid_row("h424242-0000")
-    tcp = load_panda().tcp_pose(q[len(t) // 2]).translation
-    center = (tcp[0] + 0.12, tcp[1], tcp[2])
-    aligned = Box(center, (0.1, 0.005, 0.02))  # reaches x in [tcp+0.02, tcp+0.22]
-    yawed = Box(center, (0.1, 0.005, 0.02), (0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)))
-    far = Box((tcp[0] + 0.3, tcp[1], tcp[2]), (0.005, 0.2, 0.02))
-    assert CollisionScene([far]).in_collision_batch(q).sum() == 0
-    hits_aligned = CollisionScene([aligned]).in_collision_batch(q).any()
-    hits_yawed = CollisionScene([yawed]).in_collision_batch(q).any()
-    assert hits_aligned != hits_yawed or pytest.skip("slab geometry not discriminating here")
-
-
 @pytest.fixture(scope="module")
 def sweep_case():
     """A two-sample joint-1 sweep (static at both samples, valid dynamics) and a box at the TCP of the
@@ -496,7 +481,7 @@ def sweep_case():
     z = np.zeros((2, 7))
     mid = 0.5 * (start + goal)
     tcp = panda.tcp_pose(mid).translation
-    box = Box(tuple(tcp), (0.03, 0.03, 0.03))
+    box = Box((tcp[0], tcp[1], tcp[2] + 0.03), (0.02, 0.02, 0.02))  # between the fingers' roots
     task = Task("sweep", start, goal, 2.0, [TABLE])
     return task, (t, q, z, z.copy()), box, mid
 
@@ -514,26 +499,45 @@ def test_condition_7_between_samples(validator, sweep_case):
 
 
 def test_condition_7_interpolation_resolution(validator, sweep_case):
-    """A box touched only over a short arc of the sweep is still found: the validator samples the straight
-    line at <= 0.05 rad. The box is shrunk until it occupies less than ~0.1 rad of joint 1's arc."""
+    """A small box that the sweep touches only over short arcs of joint 1 (each >= 0.05 rad, so any
+    interpolation at <= 0.05 rad must land in one) lying between the points of a 0.1 rad grid: a
+    validator interpolating more coarsely than SPEC 6.7 would miss it."""
     task, traj, _, _ = sweep_case
     panda = load_panda()
     q0, q1 = traj[1]
-    s_grid = np.linspace(0.0, 1.0, 1201)  # 0.001 rad of joint 1
-    qs = q0 + s_grid[:, None] * (q1 - q0)
-    # box centred on the TCP 0.213 rad past the start: not on the validator's nominal 0.05 grid points
-    s_c = (0.6 + -0.6 + 0.213 + 0.6) / 1.2 - 0.5  # fraction along the sweep
-    tcp = panda.tcp_pose(q0 + s_c * (q1 - q0)).translation
-    box = Box(tuple(tcp), (0.01, 0.01, 0.01))
-    blocked = with_obstacles(task, box)
-    hits = CollisionScene(list(blocked.obstacles)).in_collision_batch(qs)
-    arc = hits.sum() * 1.2 / (len(s_grid) - 1)
-    assert 0.0 < arc, "the box must touch the sweep"
-    assert not hits[0] and not hits[-1]
-    if arc >= 0.05:
-        expect_fail(validator.check(blocked, *traj), 7, "collision", "obstacle_1")
+    near = q0.copy()
+    near[0] = 0.25
+    tcp = panda.tcp_pose(near).translation
+    blocked = with_obstacles(task, Box((tcp[0], tcp[1], tcp[2] + 0.03), (0.002, 0.002, 0.002)))
+    scene = CollisionScene(list(blocked.obstacles))
+    angle = np.linspace(-0.6, 0.6, 4801)  # 0.00025 rad
+    hits = scene.in_collision_batch(q0 + ((angle + 0.6) / 1.2)[:, None] * (q1 - q0))
+    idx = np.flatnonzero(hits)
+    assert len(idx) > 0
+    runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
+    assert all(angle[r[-1]] - angle[r[0]] >= 0.055 for r in runs), [(angle[r[0]], angle[r[-1]]) for r in runs]
+    coarse = np.linspace(-0.6, 0.6, 13)  # 0.1 rad grid
+    assert not scene.in_collision_batch(q0 + ((coarse + 0.6) / 1.2)[:, None] * (q1 - q0)).any()
+    expect_fail(validator.check(blocked, *traj), 7, "collision", "obstacle_1")
+
+
+@pytest.mark.parametrize("half, quat, hits", [
+    ((0.15, 0.005, 0.005), (0.0, 0.0, 0.0, 1.0), True),   # long in x: reaches the hand's path
+    ((0.15, 0.005, 0.005), (0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)), False),  # yawed: long in y, outside
+    ((0.005, 0.15, 0.005), (0.0, 0.0, 0.0, 1.0), False),
+    ((0.005, 0.15, 0.005), (0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)), True),
+    ((0.005, 0.005, 0.15), (0.0, np.sin(np.pi / 4), 0.0, np.cos(np.pi / 4)), True),  # pitched: long in x
+])
+def test_condition_7_rotated_box(validator, sweep_case, half, quat, hits):
+    """A slab centred 0.15 m beyond the hand's path (radially, at y = 0), checked in the order x, y, z, w."""
+    task, traj, _, mid = sweep_case
+    tcp = load_panda().tcp_pose(mid).translation
+    box = Box((tcp[0] + 0.15, tcp[1], tcp[2] + 0.03), half, quat)
+    v = validator.check(with_obstacles(task, box), *traj)
+    if hits:
+        expect_fail(v, 7, "collision", "obstacle_1")
     else:
-        pytest.skip(f"arc {arc:.3f} rad below the interpolation step; not a SPEC requirement")
+        expect_valid(v)
 
 
 def test_condition_7_self_collision(validator):

@@ -1,0 +1,16 @@
+# Default profile: finishes the data stages in a few minutes on 2 cores (about 2,000 trajectories).
+# The paper profile (25,000 trajectories) is profiles/paper.yaml; see README.
+data:
+  seed: 0
+  n_tasks: 2000          # tasks attempted; each gives at most one trajectory
+  shard_size: 250        # tasks per shard (one worker process per shard)
+  samples: 64            # N samples per trajectory, uniform in time
+  workers: 2
+  executor: local        # local | ray
+  ray_address: null      # null = start a local Ray when executor is ray
+  limit_scale_min: 0.7   # per-trajectory fraction of qd/qdd/tau limits used by TOPP-RA
+  limit_scale_max: 1.0
+  clearance_m: 0.01      # obstacles inflated for planning only (validation uses the exact scene)
+  max_iterations: 20000  # RRTConnect iteration budget (deterministic, not wall-clock)
+  simplify_iterations: 60
+  gridpoints: 100

@@ -1,0 +1,159 @@
+"""`supernominal`: thin command line over the pipeline stages."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+
+def _cmd_tasks(args) -> int:
+    from pipeline.core.tasks import save_tasks
+    from pipeline.task_sampler import sample_tasks
+
+    if args.n < 1:
+        raise ValueError(f"--n must be >= 1, got {args.n}")
+    if args.payload < 0:
+        raise ValueError(f"--payload must be >= 0 kg, got {args.payload}")
+    tasks = sample_tasks(args.n, args.seed, args.payload, prefix=args.prefix, progress=True)
+    save_tasks(args.out, tasks)
+    print(f"wrote {len(tasks)} tasks to {args.out}")
+    return 0
+
+
+def _data_params(args):
+    from pipeline.datagen import DataParams
+    from pipeline.params import load_params, section
+
+    raw = dict(section(load_params(args.params), "data", args.params))
+    return DataParams, raw
+
+
+def _cmd_stage(args) -> int:
+    from pipeline.datagen import Layout, finalize_dataset, map_shards
+
+    cls, raw = _data_params(args)
+    p = cls.from_dict(raw)
+    layout = Layout()
+    map_shards(args.stage, p, list(range(p.n_shards)), layout)
+    if args.stage == "label":
+        m = finalize_dataset(p, layout.dataset, Path("reports/data"))
+        print(f"{m['rows']} valid trajectories of {m['attempted']} attempted; rejects {m['rejects']}")
+    return 0
+
+
+def _cmd_datagen(args) -> int:
+    from pipeline.datagen import generate
+
+    cls, raw = _data_params(args)
+    for key, val in (("n_tasks", args.n), ("seed", args.seed), ("executor", args.executor),
+                     ("ray_address", args.address), ("workers", args.workers)):
+        if val is not None:
+            raw[key] = val
+    p = cls.from_dict(raw)
+    m = generate(p, Path(args.out), Path(args.report) if args.report else None)
+    print(f"{m['rows']} valid trajectories of {m['attempted']} attempted in {args.out}; rejects {m['rejects']}")
+    return 0
+
+
+def _cmd_validate(args) -> int:
+    """Re-check every row of a SPEC section 5 table against a task file."""
+    import pyarrow.parquet as pq
+
+    from pipeline.core.tasks import load_tasks
+    from pipeline.core.validity import Validator
+    from pipeline.shards import read_matrix
+
+    tasks = {t.id: t for t in load_tasks(args.tasks)}
+    table = pq.read_table(args.table)
+    v, bad, checked = Validator(), 0, 0
+    for i in range(table.num_rows):
+        if not table.column("success")[i].as_py():
+            continue
+        tid = table.column("task_id")[i].as_py()
+        if tid not in tasks:
+            raise ValueError(f"{args.table}: row {i} task_id {tid!r} not in {args.tasks}")
+        t = table.column("t")[i].values.to_numpy()
+        q, qd, qdd = (read_matrix(table.column(c), i) for c in ("q", "qd", "qdd"))
+        m = table.column("payload_kg")[i].as_py() if args.at != "label" else table.column("max_payload_kg")[i].as_py()
+        verdict = v.check(tasks[tid], t, q, qd, qdd, payload_kg=m)
+        checked += 1
+        if not verdict.valid:
+            bad += 1
+            print(f"row {i} {tid}: SPEC 6.{verdict.condition} {verdict.reason}")
+    print(f"{checked} successful rows checked, {bad} invalid")
+    return 1 if bad else 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="supernominal", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("tasks", help="sample a SPEC section 4 task file of the tabletop family")
+    p.add_argument("--n", type=int, required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--payload", type=float, default=3.0, help="payload_kg of every task (default 3)")
+    p.add_argument("--prefix", default="t")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_cmd_tasks)
+
+    p = sub.add_parser("stage", help="run one DVC data stage over all shards (reads params.yaml)")
+    p.add_argument("stage", choices=["tasks", "plan", "time", "label"])
+    p.add_argument("--params", default="params.yaml")
+    p.set_defaults(func=_cmd_stage)
+
+    p = sub.add_parser("datagen", help="tasks -> plan -> time -> label end to end, resumable")
+    p.add_argument("--n", type=int, help="tasks to attempt (default: params.yaml data.n_tasks)")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--executor", choices=["local", "ray"])
+    p.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
+    p.add_argument("--workers", type=int)
+    p.add_argument("--params", default="params.yaml")
+    p.add_argument("--report", help="folder for the label histogram PNG and summary JSON")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_cmd_datagen)
+
+    p = sub.add_parser("validate", help="re-check the successful rows of a trajectory table (SPEC 6)")
+    p.add_argument("tasks")
+    p.add_argument("table")
+    p.add_argument("--at", choices=["payload", "label"], default="payload",
+                   help="check at the row's payload_kg (default) or at its max_payload_kg label")
+    p.set_defaults(func=_cmd_validate)
+
+    for register in _extensions():
+        register(sub)
+    return ap
+
+
+def _extensions():
+    """Sub-commands that live beside their stage modules (planning, training, evaluation, replay)."""
+    out = []
+    for mod in ("pipeline.planners", "pipeline.train", "pipeline.evaluate", "pipeline.replay"):
+        try:
+            module = __import__(mod, fromlist=["register_cli"])
+        except ModuleNotFoundError as exc:
+            if exc.name == mod:
+                continue
+            raise
+        if hasattr(module, "register_cli"):
+            out.append(module.register_cli)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("supernominal: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the CLI reports, it does not dump tracebacks
+        if os.environ.get("SUPERNOMINAL_DEBUG"):
+            raise
+        print(f"supernominal: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
