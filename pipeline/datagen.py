@@ -182,10 +182,8 @@ def label_shard(p: DataParams, shard: int, tasks: list[Task], timed: pa.Table) -
         t = timed.column("t")[i].values.to_numpy()
         qd, qdd = read_matrix(timed.column("qd"), i), read_matrix(timed.column("qdd"), i)
         task = by_id[tid]
-        verdict = validator.check(task, t, q, qd, qdd, payload_kg=0.0)
+        verdict = validator.check(task, t, q, qd, qdd, payload_kg="label")
         label = verdict.max_payload_kg
-        if verdict.valid and label is not None and label >= 0:
-            verdict = validator.check(task, t, q, qd, qdd, payload_kg=label)
         if not verdict.valid or label is None or label < 0:
             reason = f"label: SPEC 6.{verdict.condition} " + verdict.reason.split(" (")[0] if not verdict.valid \
                 else "label: torque limit at zero payload"
@@ -253,11 +251,25 @@ def run_job(stage: str, params: dict, shard: int, layout: Layout) -> dict:
         save_tasks(layout.tasks / name.replace(".parquet", ".json"), tasks)
         return {"shard": shard, "rows": len(tasks), "seconds": time.perf_counter() - t0}
     if stage == "all":
+        clock = {}
+        tick = time.perf_counter()
+
+        def lap(name):
+            nonlocal tick
+            now = time.perf_counter()
+            clock[name], tick = now - tick, now
+
         tasks = tasks_for_shard(p, shard)
-        timed = time_shard(p, shard, tasks, plan_shard(p, shard, tasks))
+        lap("tasks")
+        paths = plan_shard(p, shard, tasks)
+        lap("plan")
+        timed = time_shard(p, shard, tasks, paths)
+        lap("time")
         table, rejects = label_shard(p, shard, tasks, timed)
+        lap("label")
         entry = _write_dataset_shard(layout.dataset, shard, table, rejects, len(p.shard_tasks(shard)))
-        return {"shard": shard, "rows": entry["rows"], "seconds": time.perf_counter() - t0}
+        lap("write")
+        return {"shard": shard, "rows": entry["rows"], "seconds": time.perf_counter() - t0, "stages": clock}
     tasks = load_tasks(layout.tasks / name.replace(".parquet", ".json"))
     if stage == "plan":
         table = plan_shard(p, shard, tasks)

@@ -36,7 +36,7 @@ class PlannerConfig:
     max_iterations: int = 20_000  # RRTConnect iterations before giving up
     simplify_iterations: int = 60  # termination checks granted to the path simplifier
     range_rad: float = 0.0  # RRTConnect extension length (0 = OMPL's default)
-    resolution_rad: float = 0.02  # motion-validation step, as a length in joint space (L2)
+    resolution_rad: float = 0.04  # motion-validation step, as a length in joint space (L2)
     clearance_m: float = 0.01  # obstacles inflated by this for planning only
     densify_rad: float = 0.05  # max-norm spacing of the returned waypoints
 
@@ -84,7 +84,7 @@ def plan_path(task: Task, config: PlannerConfig = PlannerConfig(), scene: Collis
     def is_valid(state) -> bool:
         for i in range(NDOF):
             buf[i] = state[i]
-        return not scene.in_collision(buf)
+        return not scene.in_collision_broadphase(buf)
 
     ss.setStateValidityChecker(is_valid)
     si = ss.getSpaceInformation()

@@ -47,9 +47,12 @@ class Validator:
     def __init__(self, dynamics: PayloadDynamics | None = None):
         self.dynamics = dynamics or PayloadDynamics()
 
-    def check(self, task: Task, t, q, qd, qdd, payload_kg: float | None = None,
+    def check(self, task: Task, t, q, qd, qdd, payload_kg: float | str | None = None,
               scene: CollisionScene | None = None) -> Verdict:
-        m = task.payload_kg if payload_kg is None else float(payload_kg)
+        """Verdict at `payload_kg` (default: the task's payload; "label": the trajectory's own exact
+        maximum supported payload, which fails condition 6 when even 0 kg does)."""
+        at_label = isinstance(payload_kg, str) and payload_kg == "label"
+        m = task.payload_kg if payload_kg is None else (0.0 if at_label else float(payload_kg))
         try:
             t = np.asarray(t, dtype=float)
             q, qd, qdd = (np.asarray(x, dtype=float) for x in (q, qd, qdd))
@@ -67,6 +70,8 @@ class Validator:
         states = sample_and_midpoint_states(t, q, qd, qdd)
         tau0, b = self.dynamics.affine_torque(*states)
         label = max_supported_payload(tau0, b)
+        if at_label:
+            m = max(label, 0.0)
 
         # 2. endpoints, rest to rest
         if (np.max(np.abs(q[0] - task.start)) > ENDPOINT_POSITION_TOL

@@ -1,0 +1,114 @@
+"""The data stages end to end on real OMPL, TOPP-RA and Pinocchio, at a tiny size."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from pipeline.core.dynamics import PayloadDynamics, trajectory_max_payload
+from pipeline.core.tasks import Task, load_tasks
+from pipeline.core.scene import Box
+from pipeline.core.validity import Validator
+from pipeline.datagen import DataParams, generate, shard_is_complete
+from pipeline.shards import read_matrix, shard_name
+
+TINY = DataParams(seed=5, n_tasks=6, shard_size=3, workers=2)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ds")
+    manifest = generate(TINY, out, out / "report", progress=False)
+    return out, manifest
+
+
+def _rows(path):
+    table = pq.read_table(path)
+    for i in range(table.num_rows):
+        row = {c: table.column(c)[i].as_py() for c in ("task_id", "start", "goal", "obstacles", "max_payload_kg",
+                                                      "payload_kg", "success")}
+        row["t"] = np.array(table.column("t")[i].as_py())
+        row["q"], row["qd"], row["qdd"] = (read_matrix(table.column(c), i) for c in ("q", "qd", "qdd"))
+        yield row
+
+
+def test_every_row_is_valid_at_its_exact_label(dataset):
+    out, manifest = dataset
+    assert manifest["rows"] >= 4, manifest  # at most a couple of the 6 tasks may be rejected
+    assert manifest["rows"] + sum(manifest["rejects"].values()) == manifest["attempted"] == 6
+    validator, dyn = Validator(), PayloadDynamics()
+    for entry in manifest["shards"]:
+        for row in _rows(out / entry["name"]):
+            task = Task(row["task_id"], np.array(row["start"]), np.array(row["goal"]), row["max_payload_kg"],
+                        [Box(tuple(b["center"]), tuple(b["half_extents"]), tuple(b["quaternion_xyzw"]))
+                         for b in json.loads(row["obstacles"])])
+            label = trajectory_max_payload(dyn, row["t"], row["q"], row["qd"], row["qdd"])
+            assert row["max_payload_kg"] == pytest.approx(label, rel=1e-9)
+            assert label >= 0 and row["success"]
+            verdict = validator.check(task, row["t"], row["q"], row["qd"], row["qdd"])
+            assert verdict.valid, verdict.reason
+            # just above the label the torque condition must fail: the label is tight
+            above = validator.check(task, row["t"], row["q"], row["qd"], row["qdd"], payload_kg=label * 1.01 + 0.01)
+            assert above.condition == 6
+            assert row["q"].shape == (TINY.samples, 7)
+
+
+def test_manifest_card_and_histogram(dataset):
+    out, manifest = dataset
+    assert (out / "manifest.json").exists() and (out / "README.md").exists()
+    assert sum(manifest["label_histogram"]["counts"]) == manifest["rows"]
+    png = (out / "report" / "label_histogram.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert f"{manifest['rows']} valid of 6 attempted" in (out / "README.md").read_text()
+
+
+def test_resume_regenerates_missing_and_corrupted_shards_identically(dataset, tmp_path):
+    out, manifest = dataset
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for f in out.glob("shard-*"):
+        (copy / f.name).write_bytes(f.read_bytes())
+    (copy / shard_name(0)).unlink()  # as if killed before shard 0 was renamed into place
+    corrupted = copy / shard_name(1)
+    corrupted.write_bytes(corrupted.read_bytes()[:-50])  # truncated
+    assert not shard_is_complete(copy, 0) and not shard_is_complete(copy, 1)
+    again = generate(TINY, copy, progress=False)
+    for a, b in zip(manifest["shards"], again["shards"]):
+        assert a["rows"] == b["rows"]
+        ta, tb = pq.read_table(out / a["name"]), pq.read_table(copy / b["name"])
+        for col in ("task_id", "t", "q", "qd", "qdd", "max_payload_kg", "start", "goal", "obstacles"):
+            assert ta.column(col).equals(tb.column(col)), col
+
+
+def test_bad_params_are_rejected_with_the_key_named():
+    from pipeline.datagen import DataGenError
+
+    with pytest.raises(DataGenError, match="n_tasks"):
+        DataParams.from_dict({"n_tasks": 0})
+    with pytest.raises(DataGenError, match="bogus"):
+        DataParams.from_dict({"bogus": 1})
+    with pytest.raises(DataGenError, match="executor"):
+        DataParams.from_dict({"executor": "slurm"})
+
+
+def test_cli_tasks_then_validate_rejects_bad_file(tmp_path):
+    out = tmp_path / "tasks.json"
+    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "tasks", "--n", "2", "--seed", "3", "--out", str(out)],
+                         capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    tasks = load_tasks(out)
+    assert len(tasks) == 2 and all(t.payload_kg == 3.0 for t in tasks)
+    doc = json.loads(out.read_text())
+    doc["tasks"][1]["start"] = doc["tasks"][1]["start"][:6]
+    out.write_text(json.dumps(doc))
+    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "validate", str(out), str(tmp_path / "none.parquet")],
+                         capture_output=True, text=True)
+    assert run.returncode == 2
+    assert "Traceback" not in run.stderr
+    assert doc["tasks"][1]["id"] in run.stderr and "start" in run.stderr
