@@ -12,5 +12,5 @@ data:
   limit_scale_max: 1.0
   clearance_m: 0.01      # obstacles inflated for planning only (validation uses the exact scene)
   max_iterations: 20000  # RRTConnect iteration budget (deterministic, not wall-clock)
-  simplify_iterations: 60
-  gridpoints: 100
+  simplify_iterations: 20
+  gridpoints: 60

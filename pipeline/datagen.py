@@ -45,8 +45,8 @@ class DataParams:
     limit_scale_max: float = 1.0
     clearance_m: float = 0.01
     max_iterations: int = 20_000
-    simplify_iterations: int = 60
-    gridpoints: int = 100
+    simplify_iterations: int = 20
+    gridpoints: int = 60
 
     @classmethod
     def from_dict(cls, raw: dict) -> "DataParams":

@@ -34,7 +34,7 @@ def seed_process(seed: int) -> None:
 @dataclass(frozen=True)
 class PlannerConfig:
     max_iterations: int = 20_000  # RRTConnect iterations before giving up
-    simplify_iterations: int = 60  # termination checks granted to the path simplifier
+    simplify_iterations: int = 20  # termination checks granted to the path simplifier
     range_rad: float = 0.0  # RRTConnect extension length (0 = OMPL's default)
     resolution_rad: float = 0.04  # motion-validation step, as a length in joint space (L2)
     clearance_m: float = 0.01  # obstacles inflated by this for planning only
@@ -135,7 +135,7 @@ def smooth_path(raw: np.ndarray, scene: CollisionScene, step: float, max_rounds:
         coarse = spline(np.linspace(0.0, 1.0, 200))
         dense = densify(coarse, step)
         lo_hi = np.all((dense >= Q_MIN) & (dense <= Q_MAX))
-        if lo_hi and not np.any(scene.in_collision_batch(densify(dense, step / 2))):
+        if lo_hi and not any(scene.in_collision_broadphase(q) for q in dense):
             return dense
         mids = 0.5 * (knots[1:] + knots[:-1])
         knots = np.vstack([np.column_stack([knots[:-1], mids]).reshape(-1, NDOF), knots[-1:]])

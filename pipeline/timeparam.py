@@ -28,7 +28,7 @@ FRICTION_BOUND = np.max(np.abs(friction_torque(np.linspace(-1.0, 1.0, 2001)[:, N
 @dataclass(frozen=True)
 class TimingConfig:
     samples: int = 64  # N samples of the output trajectory, uniform in time
-    gridpoints: int = 100  # minimum TOPP-RA gridpoints along the path
+    gridpoints: int = 60  # minimum TOPP-RA gridpoints along the path
     grid_error: float = 1e-3  # gridpoints refined until the path's interpolation error is below this
     limit_scale: float = 1.0  # fraction of velocity, acceleration and torque limits used
 

@@ -36,6 +36,9 @@ def spec_friction(qd: np.ndarray) -> np.ndarray:
 class ReferenceTorque:
     """Per-sample RNEA of the 7-DoF Panda with a point mass m appended at panda_hand_tcp, plus friction."""
 
+    tau_max = SPEC_TAU_MAX
+    friction = staticmethod(spec_friction)
+
     def __init__(self):
         robot = erd.load("panda")
         full = robot.model

@@ -17,8 +17,6 @@ from pipeline.core.dynamics import (
 )
 from pipeline.core.robot import Q_MAX, Q_MIN, QD_MAX, QDD_MAX, friction_torque, load_panda
 
-from conftest import SPEC_TAU_MAX, spec_friction
-
 ROWS = pq.read_table(Path(__file__).parent / "data" / "spec_vectors" / "trajectories.parquet").to_pylist()
 
 
@@ -52,9 +50,9 @@ def assert_close_rel(actual, expected, rel):
 # the model itself
 
 
-def test_friction_matches_spec_formula():
+def test_friction_matches_spec_formula(reference_torque):
     qd = np.concatenate([random_states(50, 1)[1], np.zeros((1, 7)), np.full((1, 7), 0.01), np.full((1, 7), -3.0)])
-    expected = np.array([spec_friction(v) for v in qd])
+    expected = np.array([reference_torque.friction(v) for v in qd])
     np.testing.assert_allclose(friction_torque(qd), expected, rtol=1e-13, atol=1e-15)
     assert np.all(friction_torque(np.zeros(7)) == 0.0)
 
@@ -91,7 +89,7 @@ def test_affine_torque_matches_rnea(dynamics, reference_torque, m):
     assert_close_rel(dynamics.torque(q, qd, qdd, m), expected, 1e-9)
 
 
-def test_affine_torque_rnea_written_out(dynamics):
+def test_affine_torque_rnea_written_out(dynamics, reference_torque):
     """The same check with the 4.2 kg model built inline at the panda_hand_tcp frame placement."""
     panda = load_panda()
     model = pin.Model(panda.model)
@@ -101,7 +99,8 @@ def test_affine_torque_rnea_written_out(dynamics):
     data = model.createData()
     q, qd, qdd = random_states(100, seed=3)
     tau0, b = dynamics.affine_torque(q, qd, qdd)
-    expected = np.array([pin.rnea(model, data, q[i], qd[i], qdd[i]) + spec_friction(qd[i]) for i in range(len(q))])
+    friction = reference_torque.friction  # the SPEC formula, written out in conftest
+    expected = np.array([pin.rnea(model, data, q[i], qd[i], qdd[i]) + friction(qd[i]) for i in range(len(q))])
     assert_close_rel(tau0 + 4.2 * b, expected, 1e-9)
 
 
@@ -138,10 +137,9 @@ def test_affine_torque_single_state_and_threads(dynamics):
     np.testing.assert_allclose(b2, b, rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason="pipeline bug: for N = 1, pin.rneaInParallel returns a 1-D vector, so "
-                   "affine_torque's b comes back with shape (7,) while tau0 is (1, 7)")
 @pytest.mark.parametrize("shape", [(7,), (1, 7)])
 def test_affine_torque_shapes_single_state(dynamics, shape):
+    # pin.rneaInParallel returns a 1-D vector for a batch of one; both outputs must still be (1, 7)
     q, qd, qdd = (x[0].reshape(shape) for x in random_states(1, seed=8))
     tau0, b = dynamics.affine_torque(q, qd, qdd)
     assert tau0.shape == (1, 7)
@@ -167,7 +165,7 @@ def bisect_payload(reference_torque, states, hi: float = 60.0, iters: int = 44) 
     """Largest m with |tau(m)| <= tau_max at every state, by bisection on the full RNEA with m appended."""
 
     def ok(m):
-        return bool(np.all(np.abs(reference_torque.torque(*states, m)) <= SPEC_TAU_MAX))
+        return bool(np.all(np.abs(reference_torque.torque(*states, m)) <= reference_torque.tau_max))
 
     if not ok(0.0):
         return -1.0
@@ -199,7 +197,7 @@ def test_label_is_tight(dynamics, reference_torque):
     t, q, qd, qdd = traj(rows("valid")[2])
     label = trajectory_max_payload(dynamics, t, q, qd, qdd)
     tau = np.abs(reference_torque.torque(*reference_torque.check_states(t, q, qd, qdd), label))
-    assert np.max(tau / SPEC_TAU_MAX) == pytest.approx(1.0, abs=1e-9)
+    assert np.max(tau / reference_torque.tau_max) == pytest.approx(1.0, abs=1e-9)
 
 
 def test_midpoints_count_in_label(dynamics, reference_torque):
@@ -221,7 +219,7 @@ def test_trajectory_max_payload_minus_one(dynamics, reference_torque, case):
     assert row["max_payload_kg"] == -1.0
     t, q, qd, qdd = traj(row)
     tau = np.abs(reference_torque.torque(*reference_torque.check_states(t, q, qd, qdd), 0.0))
-    assert np.any(tau > SPEC_TAU_MAX)  # even without payload
+    assert np.any(tau > reference_torque.tau_max)  # even without payload
     assert trajectory_max_payload(dynamics, t, q, qd, qdd) == -1.0
 
 

@@ -183,11 +183,9 @@ def test_non_finite_number(tmp_path, field, literal):
     raises_naming(tmp_path / "f.json", TID, field.split(".")[-1], "obstacles" if "obstacles" in field else field)
 
 
-@pytest.mark.xfail(strict=True, raises=(OverflowError, ValueError),
-                   reason="pipeline bug: an integer literal too large for a float (here 1e400 written out) "
-                          "raises OverflowError from math.isfinite instead of TaskFileError")
 @pytest.mark.parametrize("field", ["payload_kg", "start"])
 def test_huge_integer_literal(tmp_path, field):
+    """An integer literal too large for a float (1 followed by 400 zeros) is a non-finite number too."""
     doc = good_doc()
     marker = 987654.25
     if field == "start":
@@ -342,3 +340,11 @@ def test_save_tasks_does_not_mutate(tmp_path):
     before = copy.deepcopy([t.to_json() for t in tasks])
     save_tasks(tmp_path / "out.json", tasks)
     assert [t.to_json() for t in tasks] == before
+
+
+def test_integer_literal_beyond_python_digit_limit(tmp_path):
+    doc = good_doc()
+    doc["tasks"][0]["payload_kg"] = 987654.25
+    (tmp_path / "f.json").write_text(json.dumps(doc).replace("987654.25", "1" + "0" * 5000), encoding="utf-8")
+    with pytest.raises(TaskFileError):
+        load_tasks(tmp_path / "f.json")

@@ -13,8 +13,6 @@ from pipeline.core.scene import Box, CollisionScene
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator
 
-from conftest import SPEC_TAU_MAX
-
 ROWS = pq.read_table(Path(__file__).parent / "data" / "spec_vectors" / "trajectories.parquet").to_pylist()
 ROW_IDS = [f"{r['task_id']}:{r['case']}" for r in ROWS]
 
@@ -84,16 +82,7 @@ def test_reference_vector_verdict(validator, spec_tasks, row):
     assert bool(v) == row["valid"]
 
 
-def _label_param(row):
-    if row["case"] == "time not increasing":
-        # Validator.check returns max_payload_kg=None for every condition-1 failure, although this row's
-        # arrays have the right shapes and are finite, and the reference gives a label (SPEC 7).
-        return pytest.param(row, id=f"{row['task_id']}:{row['case']}", marks=pytest.mark.xfail(
-            strict=True, reason="pipeline bug: no max_payload_kg on a condition-1 failure (SPEC 7 wants the label)"))
-    return pytest.param(row, id=f"{row['task_id']}:{row['case']}")
-
-
-@pytest.mark.parametrize("row", [_label_param(r) for r in ROWS])
+@pytest.mark.parametrize("row", ROWS, ids=ROW_IDS)
 def test_reference_vector_label(validator, spec_tasks, row):
     v = validator.check(spec_tasks[row["task_id"]], row["t"], row["q"], row["qd"], row["qdd"],
                         payload_kg=row["payload_kg"])
@@ -159,9 +148,9 @@ def _inf_qd(t, q, qd, qdd):
     return t, q, qd, qdd
 
 
-def _nan_qdd(t, q, qdd_unused, qdd):
+def _nan_qdd(t, q, qd, qdd):
     qdd[-1, 0] = np.nan
-    return t, q, qdd_unused, qdd
+    return t, q, qd, qdd
 
 
 def _nan_t(t, q, qd, qdd):
@@ -412,13 +401,13 @@ def test_condition_6_torque_slack(validator, spec_tasks, reference_torque):
     task = spec_tasks["h424242-0002"]
     traj = valid_row("h424242-0002")
     tau0, b = _affine(reference_torque, reference_torque.check_states(*traj))
-    m_in = _label(tau0, b, SPEC_TAU_MAX * 1.0005)
-    m_out = _label(tau0, b, SPEC_TAU_MAX * 1.002)
+    m_in = _label(tau0, b, reference_torque.tau_max * 1.0005)
+    m_out = _label(tau0, b, reference_torque.tau_max * 1.002)
     expect_valid(validator.check(task, *traj, payload_kg=m_in))
     v = validator.check(task, *traj, payload_kg=m_out)
     expect_fail(v, 6, "torque limit", "1.002x")
     # the label itself ignores the slack
-    assert v.max_payload_kg == pytest.approx(_label(tau0, b, SPEC_TAU_MAX), rel=1e-9)
+    assert v.max_payload_kg == pytest.approx(_label(tau0, b, reference_torque.tau_max), rel=1e-9)
 
 
 def test_condition_6_midpoints_only(validator, spec_tasks, reference_torque):
@@ -431,7 +420,7 @@ def test_condition_6_midpoints_only(validator, spec_tasks, reference_torque):
     n = len(t)
     qs, qds, qdds = reference_torque.check_states(t, q, qd, qdd)
     tau0, b = _affine(reference_torque, (qs, qds, qdds))
-    slack = SPEC_TAU_MAX * 1.001
+    slack = reference_torque.tau_max * 1.001
     m_samples = _label(tau0[:n], b[:n], slack)
     m_mid = _label(tau0[n:], b[n:], slack)
     assert m_mid < 0.95 * m_samples, (m_mid, m_samples)
@@ -521,6 +510,24 @@ def test_condition_7_interpolation_resolution(validator, sweep_case):
     expect_fail(validator.check(blocked, *traj), 7, "collision", "obstacle_1")
 
 
+@pytest.mark.parametrize("end", [0, 1])
+def test_condition_7_only_at_an_end_sample(validator, sweep_case, end):
+    """A box that only the first (or last) sample touches, over less than 0.05 rad of the sweep: the
+    samples themselves are checked, not only the interpolated points between them."""
+    task, traj, _, _ = sweep_case
+    q0, q1 = traj[1]
+    near = (q0, q1)[end].copy()
+    near[0] += -0.2 if end == 0 else 0.2  # beyond the sweep's end
+    tcp = load_panda().tcp_pose(near).translation
+    blocked = with_obstacles(task, Box((tcp[0], tcp[1], tcp[2] + 0.03), (0.002, 0.002, 0.002)))
+    angle = np.linspace(-0.6, 0.6, 4801)
+    hits = CollisionScene(list(blocked.obstacles)).in_collision_batch(q0 + ((angle + 0.6) / 1.2)[:, None] * (q1 - q0))
+    assert hits[-end]
+    touched = angle[hits]
+    assert np.ptp(touched) < 0.04 and np.min(np.abs(touched - angle[-end])) == 0.0
+    expect_fail(validator.check(blocked, *traj), 7, "collision", "obstacle_1")
+
+
 @pytest.mark.parametrize("half, quat, hits", [
     ((0.15, 0.005, 0.005), (0.0, 0.0, 0.0, 1.0), True),   # long in x: reaches the hand's path
     ((0.15, 0.005, 0.005), (0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)), False),  # yawed: long in y, outside
@@ -555,8 +562,6 @@ def test_condition_7_self_collision(validator):
     task = Task("self", q, q, 0.0, [])
     z = np.zeros((2, 7))
     v = validator.check(task, np.array([0.0, 1.0]), np.vstack([q, q]), z, z.copy(), payload_kg=0.0)
-    if v.condition == 6:
-        pytest.skip("static pose beyond the torque limits")
     expect_fail(v, 7, "collision", "panda_")
     assert "obstacle" not in v.reason
 
@@ -590,3 +595,31 @@ def test_payload_defaults_to_task(validator, spec_tasks):
     heavy = task.with_payload(label * 1.01)
     expect_fail(validator.check(heavy, *traj), 6, "torque")
     expect_valid(validator.check(heavy, *traj, payload_kg=task.payload_kg))
+
+
+@pytest.mark.parametrize("task_id", ["h424242-0000", "h424242-0004"])
+def test_payload_at_label(validator, spec_tasks, task_id):
+    """payload_kg="label" checks at the trajectory's own exact label, which passes condition 6 by definition."""
+    traj = valid_row(task_id)
+    task = spec_tasks[task_id].with_payload(100.0)
+    expect_fail(validator.check(task, *traj), 6, "torque")
+    v = validator.check(task, *traj, payload_kg="label")
+    expect_valid(v)
+    (row,) = [r for r in ROWS if r["case"] == "valid" and r["task_id"] == task_id]
+    assert v.max_payload_kg == pytest.approx(row["max_payload_kg"], rel=1e-6)
+    # a trajectory failing earlier still reports that condition
+    t, q, qd, qdd = traj
+    expect_fail(validator.check(task, t, q, 0.9 * qd, qdd, payload_kg="label"), 4, "integrate")
+
+
+def test_payload_at_label_with_overflowing_acceleration(validator):
+    q0 = load_panda().default_q
+    task = Task("overflow", q0, q0, 1.0, [])
+    t = np.array([0.0, 1e-320, 1.0])  # a subnormal first interval: 0.005 / 1e-320 overflows
+    q = np.vstack([q0] * 3)
+    qd = np.zeros((3, 7))
+    qd[1, 0] = 0.005
+    qdd = np.zeros((3, 7))
+    with np.errstate(over="ignore"):
+        expect_fail(validator.check(task, t, q, qd, qdd), 5, "between samples")
+        expect_fail(validator.check(task, t, q, qd, qdd, payload_kg="label"), 5, "between samples")

@@ -29,8 +29,9 @@ class PayloadDynamics:
         q_t = np.ascontiguousarray(np.atleast_2d(q).T, dtype=float)
         qd_t = np.ascontiguousarray(np.atleast_2d(qd).T, dtype=float)
         qdd_t = np.ascontiguousarray(np.atleast_2d(qdd).T, dtype=float)
-        rigid = pin.rneaInParallel(self.num_threads, self._pool_arm, q_t, qd_t, qdd_t)
-        unit = pin.rneaInParallel(self.num_threads, self._pool_unit, q_t, qd_t, qdd_t)
+        shape = q_t.shape  # rneaInParallel returns a vector for a batch of one
+        rigid = pin.rneaInParallel(self.num_threads, self._pool_arm, q_t, qd_t, qdd_t).reshape(shape)
+        unit = pin.rneaInParallel(self.num_threads, self._pool_unit, q_t, qd_t, qdd_t).reshape(shape)
         tau0 = rigid.T + friction_torque(qd_t.T)
         b = (unit - rigid).T
         return tau0, b

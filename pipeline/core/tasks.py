@@ -42,12 +42,19 @@ class Task:
         return Task(self.id, self.start, self.goal, float(payload_kg), list(self.obstacles))
 
 
+def _finite(x) -> bool:
+    try:
+        return math.isfinite(x)
+    except OverflowError:  # an integer literal too large for a float
+        return False
+
+
 def _floats(value, n: int, where: str) -> np.ndarray:
     if not isinstance(value, (list, tuple)) or len(value) != n:
         raise TaskFileError(f"{where}: expected a list of {n} numbers, got {json.dumps(value)[:80]}")
     out = []
     for x in value:
-        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not _finite(x):
             raise TaskFileError(f"{where}: expected finite numbers, got {json.dumps(value)[:80]}")
         out.append(float(x))
     return np.array(out)
@@ -72,7 +79,7 @@ def parse_task(raw: object, index: int) -> Task:
                 f"task {tid}: field '{name}' joint {j + 1} = {q[j]:.4f} rad outside [{Q_MIN[j]}, {Q_MAX[j]}]"
             )
     payload = raw["payload_kg"]
-    if isinstance(payload, bool) or not isinstance(payload, (int, float)) or not math.isfinite(payload):
+    if isinstance(payload, bool) or not isinstance(payload, (int, float)) or not _finite(payload):
         raise TaskFileError(f"task {tid}: field 'payload_kg' must be a finite number, got {payload!r}")
     if payload < 0:
         raise TaskFileError(f"task {tid}: field 'payload_kg' must be >= 0, got {payload}")
@@ -125,7 +132,7 @@ def load_tasks(path: str | os.PathLike) -> list[Task]:
         raise TaskFileError(f"task file {path}: cannot be read ({exc})") from None
     try:
         doc = json.loads(text)
-    except json.JSONDecodeError as exc:
+    except ValueError as exc:  # JSONDecodeError, or an integer literal too long to convert
         raise TaskFileError(f"task file {path}: not valid JSON ({exc})") from None
     return parse_tasks(doc)
 
@@ -138,6 +145,9 @@ def write_atomic(path: str | os.PathLike, data: bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -64,14 +64,15 @@ class Validator:
             return _fail(1, f"shapes: t {t.shape}, q {q.shape}, qd {qd.shape}, qdd {qdd.shape}; need N x 7, N >= 2")
         if not all(np.all(np.isfinite(x)) for x in (t, q, qd, qdd)):
             return _fail(1, "non-finite values")
+        with np.errstate(divide="ignore", invalid="ignore"):
+            states = sample_and_midpoint_states(t, q, qd, qdd)
+        finite = np.all(np.isfinite(states[2]))
+        tau0, b = self.dynamics.affine_torque(*states) if finite else (None, None)
+        label = max_supported_payload(tau0, b) if finite else None
         if not np.all(np.diff(t) > 0):
-            return _fail(1, "time not increasing")
-
-        states = sample_and_midpoint_states(t, q, qd, qdd)
-        tau0, b = self.dynamics.affine_torque(*states)
-        label = max_supported_payload(tau0, b)
+            return _fail(1, "time not increasing", label)
         if at_label:
-            m = max(label, 0.0)
+            m = max(label, 0.0) if label is not None else 0.0
 
         # 2. endpoints, rest to rest
         if (np.max(np.abs(q[0] - task.start)) > ENDPOINT_POSITION_TOL
