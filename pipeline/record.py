@@ -373,7 +373,8 @@ def record_trajectories(path: str | os.PathLike, rows: Iterable[Mapping], tasks:
                 "world_frame": WORLD_FRAME,
                 "joint_names": json.dumps(list(ARM_JOINTS)),
                 "tau_max": json.dumps(TAU_MAX.tolist()),
-                "effort": "SPEC section 2 torque (RNEA with the payload as a point mass at panda_hand_tcp, plus Gaz friction), N m",
+                "effort": ("SPEC section 2 torque (RNEA with the payload as a point mass at panda_hand_tcp, "
+                           "plus Gaz friction), N m"),
                 "torque_fraction": "signed effort / tau_max per joint",
                 "trajectory_count": str(len(entries)),
                 "recorded_count": str(sum(e["recorded"] for e in entries)),

@@ -381,7 +381,8 @@ def replay(mcap_path: str | os.PathLike, task_id: str | None = None, save: str |
     file; `web` hosts a gRPC server and the web viewer (and, with `block`, keeps serving until Ctrl-C);
     with neither, a native viewer is spawned. Raises ValueError naming the input on a missing file, a file
     that is not a recording, or an unknown task id / method. Returns what was logged (task, method,
-    samples, entity paths, and the viewer URL when serving)."""
+    samples, entity paths, the viewer URL when serving, and the `rr.RecordingStream` under "recording":
+    with `web=True, block=False` the server lives as long as that stream is referenced)."""
     import rerun as rr
 
     recording = read_recording(mcap_path)
@@ -407,7 +408,8 @@ def replay(mcap_path: str | os.PathLike, task_id: str | None = None, save: str |
     entity_paths = log_trajectory(rec, traj, recording.urdf_text, recording.tasks.get(entry["task_id"]))
     rec.flush()
     result = {"task_id": entry["task_id"], "method": entry["method"], "n_samples": len(traj.t),
-              "entity_paths": entity_paths, "save": str(save) if save is not None else None, "url": None}
+              "entity_paths": entity_paths, "save": str(save) if save is not None else None, "url": None,
+              "recording": rec}
     if server is not None:
         result["url"] = server.uri
         rr.serve_web_viewer(connect_to=server.uri, open_browser=open_browser)
