@@ -14,3 +14,21 @@ data:
   max_iterations: 20000  # RRTConnect iteration budget (deterministic, not wall-clock)
   simplify_iterations: 20
   gridpoints: 60
+
+# Quick training inside `dvc repro` (the models shipped in models/ come from train_ship, see README).
+train:
+  steps: 400
+  batch_size: 128
+  lr: 0.0005
+  warmup_steps: 50
+  log_every: 25
+  down_dims: [32, 64, 128]
+
+# The shipped models (models/*.pt): `make models` = datagen 12,000 tasks (seed 1) + this config.
+train_ship:
+  steps: 3000
+  batch_size: 128
+  lr: 0.0005
+  warmup_steps: 150
+  log_every: 100
+  down_dims: [32, 64, 128]

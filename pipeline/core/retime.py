@@ -24,3 +24,45 @@ def kinematic_stretch_factor(t, qd, qdd, limit_scale: float = 1.0) -> float:
     r_a = np.sqrt(np.max(np.abs(qdd) / (limit_scale * QDD_MAX)))
     r_i = np.sqrt(np.max(np.abs(a) / (limit_scale * QDD_MAX)))
     return float(max(1.0, r_v, r_a, r_i))
+
+
+def minimal_duration(q, dq, ddq, payload_kg: float, dynamics, limit_scale: float = 1.0,
+                     iterations: int = 40) -> float:
+    """Smallest duration T of a profile in normalized time (q(tau), q'(tau), q''(tau) on a uniform
+    tau grid over [0, 1]) such that, with qd = q'/T and qdd = q''/T^2, velocities, accelerations and
+    the SPEC section 2 torque (samples and interval midpoints) stay within limit_scale x limits.
+
+    RNEA(q, v/T, a/T^2) = G(q) + (RNEA(q, v, a) - G(q)) / T^2, so torque is evaluated from two batched
+    RNEA calls for any T, plus friction at v/T; the torque bound is found by bisection on u = 1/T.
+    Returns inf when even T -> inf (static torque) violates the limit."""
+    from pipeline.core.dynamics import sample_and_midpoint_states
+    from pipeline.core.robot import TAU_MAX, friction_torque
+
+    q, dq, ddq = (np.asarray(x, dtype=float) for x in (q, dq, ddq))
+    n = len(q)
+    tau_grid = np.linspace(0.0, 1.0, n)
+    qs, vs, accs = sample_and_midpoint_states(tau_grid, q, dq, ddq)
+    # midpoint acceleration from the velocities: in tau units, (v_i+1 - v_i) / h
+    zero = np.zeros_like(vs)
+    g0, gb = dynamics.affine_torque(qs, zero, zero)
+    d0, db = dynamics.affine_torque(qs, vs, accs)
+    fric_at_v = friction_torque(vs)
+    static = g0 + payload_kg * gb  # friction is zero at rest
+    dyn = (d0 - fric_at_v) + payload_kg * db - static
+    limit = limit_scale * TAU_MAX
+    if np.any(np.abs(static) > limit):
+        return float("inf")
+    u_v = np.min(limit_scale * QD_MAX / np.maximum(np.max(np.abs(np.vstack([dq, vs])), axis=0), 1e-12))
+    u_a = np.sqrt(np.min(limit_scale * QDD_MAX / np.maximum(np.max(np.abs(np.vstack([ddq, accs])), axis=0), 1e-12)))
+    hi = min(u_v, u_a)
+
+    def ok(u: float) -> bool:
+        return bool(np.all(np.abs(static + u * u * dyn + friction_torque(u * vs)) <= limit))
+
+    if ok(hi):
+        return 1.0 / hi
+    lo = 0.0
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return 1.0 / lo if lo > 0 else float("inf")

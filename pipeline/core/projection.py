@@ -1,0 +1,59 @@
+"""Projection of a sampled (q, q', q'') profile in normalized time tau in [0, 1] onto the trajectory
+constraints: positions integrate velocities and velocities integrate accelerations (trapezoid rule,
+SPEC 6.4), start and goal positions, and rest (q' = q'' = 0) at both ends.
+
+An equality-constrained weighted least squares, min sum w (x - x_hat)^2 s.t. A x = b, solved in
+closed form x = x_hat - P (A x_hat - b) with P = W^-1 A^T (A W^-1 A^T)^-1 precomputed per horizon
+and weights; applied to a whole batch of samples and all joints in one matrix product.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+
+@functools.lru_cache(maxsize=8)
+def _projector(n: int, w_q: float, w_v: float, w_a: float):
+    h = 1.0 / (n - 1)
+    rows = []
+    m = 3 * n
+    for i in range(n - 1):  # q_{i+1} - q_i - h/2 (v_i + v_{i+1}) = 0
+        r = np.zeros(m)
+        r[i + 1], r[i], r[n + i], r[n + i + 1] = 1.0, -1.0, -h / 2, -h / 2
+        rows.append(r)
+    for i in range(n - 1):  # v_{i+1} - v_i - h/2 (a_i + a_{i+1}) = 0
+        r = np.zeros(m)
+        r[n + i + 1], r[n + i], r[2 * n + i], r[2 * n + i + 1] = 1.0, -1.0, -h / 2, -h / 2
+        rows.append(r)
+    for idx in (0, n - 1, n, 2 * n - 1, 2 * n, 3 * n - 1):  # q_0, q_N-1, v_0, v_N-1, a_0, a_N-1
+        r = np.zeros(m)
+        r[idx] = 1.0
+        rows.append(r)
+    a_mat = np.array(rows)
+    w_inv = np.concatenate([np.full(n, 1 / w_q), np.full(n, 1 / w_v), np.full(n, 1 / w_a)])
+    awa = (a_mat * w_inv) @ a_mat.T
+    p_mat = (w_inv[:, None] * a_mat.T) @ np.linalg.inv(awa)
+    return a_mat, p_mat
+
+
+def project_profile(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, start: np.ndarray, goal: np.ndarray,
+                    scales: tuple[float, float, float] = (1.0, 1.0, 1.0)):
+    """q, dq, ddq: (B, N, 7) in normalized time; start, goal: (B, 7) or (7,). `scales` are the typical
+    magnitudes of q, q', q'' (the weights are their inverse squares). Returns projected copies."""
+    q, dq, ddq = (np.asarray(x, dtype=float) for x in (q, dq, ddq))
+    squeeze = q.ndim == 2
+    if squeeze:
+        q, dq, ddq = q[None], dq[None], ddq[None]
+    b_size, n, dof = q.shape
+    a_mat, p_mat = _projector(n, *(1.0 / s**2 for s in scales))
+    x = np.concatenate([q, dq, ddq], axis=1).transpose(0, 2, 1).reshape(b_size * dof, 3 * n)
+    rhs = np.zeros((b_size, dof, a_mat.shape[0]))
+    rhs[:, :, 2 * (n - 1)] = np.broadcast_to(start, (b_size, dof))
+    rhs[:, :, 2 * (n - 1) + 1] = np.broadcast_to(goal, (b_size, dof))
+    resid = x @ a_mat.T - rhs.reshape(b_size * dof, -1)
+    x = x - resid @ p_mat.T
+    x = x.reshape(b_size, dof, 3 * n).transpose(0, 2, 1)
+    out = x[:, :n], x[:, n:2 * n], x[:, 2 * n:]
+    return tuple(o[0] for o in out) if squeeze else out

@@ -1,0 +1,156 @@
+"""Planning with the trained diffusion model: DDPM / DDIM sampling through diffusers schedulers,
+inpainting of start and goal, joint-limit clamping, collision guidance, then the two steps that turn a
+sample into a trajectory a robot can execute:
+
+1. projection onto the integration and boundary constraints (`core.projection`), in normalized time;
+2. one uniform time scaling: the duration is the model's own (its log-duration channel) unless
+   velocity, acceleration or torque at the target payload need more (`core.retime.minimal_duration`).
+
+Candidates are sampled K at a time in one batch and returned in order; the caller validates.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pipeline.core.dynamics import PayloadDynamics
+from pipeline.core.projection import project_profile
+from pipeline.core.retime import minimal_duration
+from pipeline.core.robot import NDOF, Q_MAX, Q_MIN
+from pipeline.core.spheres import TorchPanda, boxes_tensor, collision_cost
+from pipeline.core.tasks import Task
+from pipeline.core.validity import Validator
+from pipeline.diffusion.checkpoint import load_checkpoint
+from pipeline.diffusion.encodings import base_encoding, inference_encoding, normalize
+from pipeline.planners.base import PlanOutcome, Planner, Trajectory
+
+DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models"
+
+
+@dataclass
+class SamplerConfig:
+    scheduler: str = "ddim"  # ddim | ddpm
+    steps: int | None = None  # default 5 for DDIM, 25 for DDPM (the paper's)
+    candidates: int = 8  # K samples per batch (best-of-K)
+    batches: int = 2  # batches tried before giving up (within the time budget)
+    guidance_beta: float = 0.05  # collision-guidance step on normalized positions
+    guidance_margin_m: float = 0.02
+    limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
+    project: bool = True
+    retime: bool = True
+    seed: int = 0
+
+    @property
+    def n_steps(self) -> int:
+        return self.steps or (5 if self.scheduler == "ddim" else 25)
+
+
+class DiffusionPlanner(Planner):
+    def __init__(self, checkpoint: str | Path | None = None, encoding: str = "one-hot",
+                 config: SamplerConfig | None = None, time_budget_s: float = 10.0):
+        from diffusers import DDIMScheduler, DDPMScheduler
+
+        self.encoding = encoding
+        self.cfg = config or SamplerConfig()
+        if self.cfg.scheduler not in ("ddim", "ddpm"):
+            raise ValueError(f"scheduler must be ddim or ddpm, got {self.cfg.scheduler!r}")
+        path = Path(checkpoint) if checkpoint else DEFAULT_MODELS / f"{base_encoding(encoding)}.pt"
+        self.model, self.mcfg, self.norm, self.record = load_checkpoint(path)
+        if base_encoding(self.mcfg.encoding) != base_encoding(encoding):
+            raise ValueError(f"checkpoint {path} was trained for encoding {self.mcfg.encoding!r}, not {encoding!r}")
+        self.name = f"diffusion-{self.cfg.scheduler}/{encoding}"
+        self.time_budget_s = time_budget_s
+        kw = dict(num_train_timesteps=self.mcfg.num_train_timesteps, beta_schedule=self.mcfg.beta_schedule,
+                  prediction_type="epsilon", clip_sample=True)
+        self.scheduler = DDIMScheduler(**kw) if self.cfg.scheduler == "ddim" else DDPMScheduler(**kw)
+        self.scheduler.set_timesteps(self.cfg.n_steps)
+        self.dynamics = PayloadDynamics()
+        self.validator = Validator(self.dynamics)
+        self.torch_panda = TorchPanda(torch.float32)
+        self.generator = torch.Generator().manual_seed(self.cfg.seed)
+        n = self.mcfg.horizon
+        self.n = n
+        lo, hi = self.norm.lo, self.norm.hi
+        self._zero_n = torch.tensor(2.0 * (0.0 - lo[7:21]) / (hi[7:21] - lo[7:21]) - 1.0, dtype=torch.float32)
+        self._qlo_n = torch.tensor(self.norm.normalize_q(Q_MIN), dtype=torch.float32)
+        self._qhi_n = torch.tensor(self.norm.normalize_q(Q_MAX), dtype=torch.float32)
+        self._q_scale = torch.tensor(0.5 * (hi[:7] - lo[:7]), dtype=torch.float32)
+        # typical magnitudes of q, q', q'' for the projection weights
+        self._scales = tuple(float(np.mean(0.5 * (hi[a:b] - lo[a:b]))) for a, b in ((0, 7), (7, 14), (14, 21)))
+
+    def prepare(self) -> None:
+        torch.set_num_threads(2)
+
+    # ------------------------------------------------------------------ sampling
+    def _inpaint(self, x: torch.Tensor, start_n: torch.Tensor, goal_n: torch.Tensor) -> torch.Tensor:
+        x[:, 0, :7], x[:, -1, :7] = start_n, goal_n
+        x[:, 0, 7:21], x[:, -1, 7:21] = self._zero_n, self._zero_n
+        x[:, :, :7] = torch.maximum(torch.minimum(x[:, :, :7], self._qhi_n), self._qlo_n)
+        return x
+
+    @torch.no_grad()
+    def _denoise(self, task: Task, k: int) -> np.ndarray:
+        start_n = torch.tensor(self.norm.normalize_q(task.start), dtype=torch.float32)
+        goal_n = torch.tensor(self.norm.normalize_q(task.goal), dtype=torch.float32)
+        enc = torch.tensor(normalize(inference_encoding(self.encoding, task.payload_kg)), dtype=torch.float32)
+        cond = enc if not self.mcfg.endpoint_cond else torch.cat([enc, start_n, goal_n])
+        cond = cond.expand(k, -1)
+        x = torch.randn((k, self.n, self.mcfg.channels), generator=self.generator)
+        x = self._inpaint(x, start_n, goal_n)
+        boxes = boxes_tensor(list(task.obstacles)) if self.cfg.guidance_beta > 0 else None
+        for ts in self.scheduler.timesteps:
+            eps = self.model(x, ts, cond)
+            x = self.scheduler.step(eps, ts, x, generator=self.generator).prev_sample
+            if boxes is not None:
+                x = self._guide(x, boxes)
+            x = self._inpaint(x, start_n, goal_n)
+        return self.norm.unnormalize(x.numpy().astype(np.float64))
+
+    def _guide(self, x: torch.Tensor, boxes) -> torch.Tensor:
+        with torch.enable_grad():
+            qn = x[:, :, :7].clone().requires_grad_(True)
+            q = (qn + 1.0) * self._q_scale + torch.tensor(self.norm.lo[:7], dtype=torch.float32)
+            cost = collision_cost(self.torch_panda, q, boxes, self.cfg.guidance_margin_m).sum()
+            (grad,) = torch.autograd.grad(cost, qn)
+        x = x.clone()
+        x[:, :, :7] -= self.cfg.guidance_beta * grad.clamp(-10.0, 10.0)
+        return x
+
+    # ------------------------------------------------------------------ to trajectories
+    def to_trajectories(self, task: Task, raw: np.ndarray) -> list[Trajectory | None]:
+        q, dq, ddq, log_t = raw[..., :7], raw[..., 7:14], raw[..., 14:21], raw[..., 21]
+        if self.cfg.project:
+            q, dq, ddq = project_profile(q, dq, ddq, task.start, task.goal, self._scales)
+        out = []
+        for i in range(len(raw)):
+            dur = float(np.exp(np.mean(log_t[i])))
+            if self.cfg.retime:
+                t_min = minimal_duration(q[i], dq[i], ddq[i], task.payload_kg, self.dynamics, self.cfg.limit_scale)
+                if not np.isfinite(t_min):
+                    out.append(None)
+                    continue
+                dur = max(dur, t_min)
+            t = np.linspace(0.0, dur, self.n)
+            out.append(Trajectory(t, q[i], dq[i] / dur, ddq[i] / dur**2))
+        return out
+
+    def plan(self, task: Task, deadline: float) -> PlanOutcome:
+        tried, last = 0, "no sample"
+        for batch in range(self.cfg.batches):
+            if batch and time.perf_counter() >= deadline:
+                break
+            for traj in self.to_trajectories(task, self._denoise(task, self.cfg.candidates)):
+                tried += 1
+                if traj is None:
+                    last = "static torque above the limit along the sampled path"
+                    continue
+                verdict = self.validator.check(task, traj.t, traj.q, traj.qd, traj.qdd)
+                if verdict.valid:
+                    return PlanOutcome(traj, "", {"candidates": tried})
+                last = f"SPEC 6.{verdict.condition}: {verdict.reason}"
+        return PlanOutcome(None, f"no valid sample of {tried} ({last})", {"candidates": tried})

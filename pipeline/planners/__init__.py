@@ -1,0 +1,114 @@
+"""Stage `plan`: every method behind one command, one SPEC section 5 row per task.
+
+    supernominal plan TASKS.json --method diffusion-ddim|diffusion-ddpm|plan-filter|toppra-torque|slsqp|kinodynamic-rrt
+                      [--encoding E] [--checkpoint PATH] [--budget S] [--payload KG] [--record DIR] --out OUT.parquet
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pyarrow as pa
+
+from pipeline.planners.base import Planner, run_task
+
+METHODS = ("diffusion-ddim", "diffusion-ddpm", "plan-filter", "toppra-torque", "slsqp", "kinodynamic-rrt")
+
+
+def make_planner(method: str, *, encoding: str = "one-hot", checkpoint: str | None = None,
+                 budget_s: float = 10.0, seed: int = 0, candidates: int | None = None, **sampler_kw) -> Planner:
+    if method in ("diffusion-ddim", "diffusion-ddpm"):
+        from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig
+
+        cfg = SamplerConfig(scheduler=method.split("-")[1], seed=seed, **sampler_kw)
+        if candidates is not None:
+            cfg.candidates = candidates
+        return DiffusionPlanner(checkpoint, encoding, cfg, budget_s)
+    if method in ("plan-filter", "toppra-torque"):
+        from pipeline.planners.classical import PlanFilter, ToppraTorque
+
+        return (PlanFilter if method == "plan-filter" else ToppraTorque)(time_budget_s=budget_s)
+    if method == "slsqp":
+        from pipeline.planners.slsqp import SlsqpPlanner
+
+        return SlsqpPlanner(time_budget_s=budget_s)
+    if method == "kinodynamic-rrt":
+        from pipeline.planners.kinodynamic import KinodynamicRrt
+
+        return KinodynamicRrt(time_budget_s=budget_s, seed=seed)
+    raise ValueError(f"unknown method {method!r}; one of {list(METHODS)}")
+
+
+def plan_tasks(planner: Planner, tasks, progress: bool = True) -> list[dict]:
+    from tqdm import tqdm
+
+    from pipeline.core.validity import Validator
+
+    validator = Validator()
+    planner.prepare()
+    rows, ok = [], 0
+    bar = tqdm(tasks, desc=planner.name, unit="task", disable=not progress)
+    for task in bar:
+        row = run_task(planner, task, validator)
+        ok += row["success"]
+        rows.append(row)
+        bar.set_postfix(success=f"{ok}/{len(rows)}")
+    return rows
+
+
+def rows_table(rows: list[dict]) -> pa.Table:
+    from pipeline.shards import TRAJECTORY_FIELDS, rows_to_table
+
+    schema = pa.schema(TRAJECTORY_FIELDS + [pa.field("info", pa.string())])
+    return rows_to_table([{**r, "info": json.dumps(r.get("info", {}))} for r in rows], schema)
+
+
+def register_cli(sub) -> None:
+    p = sub.add_parser("plan", help="plan every task of a task file with one method (SPEC section 5 table)")
+    p.add_argument("tasks")
+    p.add_argument("--method", required=True, choices=list(METHODS))
+    p.add_argument("--encoding", default="one-hot",
+                   help="diffusion payload encoding: numeric, one-hot, less-than, supported-range[/one-hot|/less-than]")
+    p.add_argument("--checkpoint", help="model file (default: models/<encoding>.pt)")
+    p.add_argument("--budget", type=float, default=10.0, help="time budget per task in seconds (default 10)")
+    p.add_argument("--payload", type=float, help="override every task's payload_kg")
+    p.add_argument("--candidates", type=int, help="diffusion: samples per batch (best-of-K)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--record", help="folder for an MCAP recording of the results")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_cmd_plan)
+
+
+def _cmd_plan(args) -> int:
+    from pipeline.core.tasks import load_tasks
+    from pipeline.diffusion.encodings import check_encoding
+    from pipeline.plan import seed_process
+    from pipeline.shards import write_table_atomic
+
+    if args.budget <= 0:
+        raise ValueError(f"--budget must be > 0 s, got {args.budget}")
+    if args.payload is not None and args.payload < 0:
+        raise ValueError(f"--payload must be >= 0 kg, got {args.payload}")
+    if args.candidates is not None and args.candidates < 1:
+        raise ValueError(f"--candidates must be >= 1, got {args.candidates}")
+    check_encoding(args.encoding)
+    tasks = load_tasks(args.tasks)
+    if args.payload is not None:
+        tasks = [t.with_payload(args.payload) for t in tasks]
+    seed_process(args.seed + 1)
+    planner = make_planner(args.method, encoding=args.encoding, checkpoint=args.checkpoint, budget_s=args.budget,
+                           seed=args.seed, candidates=args.candidates)
+    rows = plan_tasks(planner, tasks)
+    write_table_atomic(args.out, rows_table(rows))
+    if args.record:
+        from pipeline.record import record_trajectories
+
+        out = Path(args.record) / (Path(args.out).stem + ".mcap")
+        record_trajectories(out, rows, {t.id: t for t in tasks})
+        print(f"recorded {out}")
+    ok = sum(r["success"] for r in rows)
+    times = sorted(r["plan_time_s"] for r in rows)
+    print(f"{planner.name}: {ok}/{len(rows)} valid, median plan time {times[len(times) // 2]:.3f} s -> {args.out}")
+    return 0

@@ -1,0 +1,69 @@
+"""What every planning method returns, and the one runner that times and validates it.
+
+A planner turns a task into a trajectory (or a failure) before its deadline; planners that retry
+may call the project's Validator to decide whether to keep trying. The runner's own final check
+sets `success`: no method can report a trajectory the validator rejects.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.core.tasks import Task
+from pipeline.core.validity import Validator, Verdict
+
+
+@dataclass
+class Trajectory:
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+
+
+@dataclass
+class PlanOutcome:
+    trajectory: Trajectory | None
+    failure: str = ""
+    info: dict = field(default_factory=dict)  # method-specific counters (attempts, iterations, ...)
+
+
+class Planner:
+    """Base class: subclasses set `name` and implement `plan`."""
+
+    name: str = "planner"
+    time_budget_s: float = 10.0
+
+    def plan(self, task: Task, deadline: float) -> PlanOutcome:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def prepare(self) -> None:
+        """Load models, warm caches: called once before timing starts."""
+
+
+def run_task(planner: Planner, task: Task, validator: Validator) -> dict:
+    """One SPEC section 5 row: plan_time_s runs from the task to the first returned trajectory,
+    the validation included; success is the validator's verdict at the task's payload."""
+    t0 = time.perf_counter()
+    try:
+        outcome = planner.plan(task, t0 + planner.time_budget_s)
+    except Exception as exc:  # a planner crash is a failed attempt, recorded, never a success
+        outcome = PlanOutcome(None, f"planner error: {type(exc).__name__}: {exc}")
+    traj = outcome.trajectory
+    verdict: Verdict | None = None
+    if traj is not None:
+        verdict = validator.check(task, traj.t, traj.q, traj.qd, traj.qdd)
+    elapsed = time.perf_counter() - t0
+    success = bool(verdict is not None and verdict.valid)
+    failure = "" if success else (outcome.failure or (f"SPEC 6.{verdict.condition}: {verdict.reason}" if verdict else "no trajectory"))
+    return {
+        "task_id": task.id, "method": planner.name, "payload_kg": float(task.payload_kg), "success": success,
+        "failure": failure, "plan_time_s": elapsed,
+        "t": None if traj is None else np.asarray(traj.t), "q": None if traj is None else np.asarray(traj.q),
+        "qd": None if traj is None else np.asarray(traj.qd), "qdd": None if traj is None else np.asarray(traj.qdd),
+        "max_payload_kg": (verdict.max_payload_kg if verdict is not None and verdict.max_payload_kg is not None else float("nan")),
+        "info": outcome.info,
+    }

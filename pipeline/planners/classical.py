@@ -1,0 +1,62 @@
+"""Classical baselines on OMPL + TOPP-RA.
+
+- `plan-filter`: RRTConnect + TOPP-RA with velocity/acceleration limits only, then dynamics
+  validation at the payload; repeated until valid or out of budget (the paper's VAMP + Ruckig
+  plan-and-filter baseline, with OMPL and TOPP-RA in place of VAMP and Ruckig).
+- `toppra-torque`: RRTConnect + TOPP-RA with the payload torque constraint; retried on failure.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+from pipeline.core.dynamics import PayloadDynamics
+from pipeline.core.tasks import Task
+from pipeline.core.validity import Validator
+from pipeline.plan import PlannerConfig, plan_path
+from pipeline.planners.base import PlanOutcome, Planner, Trajectory
+from pipeline.timeparam import TimingConfig, time_path
+
+
+class _OmplToppra(Planner):
+    torque_constraint = False
+
+    def __init__(self, time_budget_s: float = 10.0, limit_scale: float = 0.98, samples: int = 64,
+                 planner_config: PlannerConfig | None = None):
+        self.time_budget_s = time_budget_s
+        self.limit_scale, self.samples = limit_scale, samples
+        self.planner_config = planner_config or PlannerConfig()
+        self.dynamics = PayloadDynamics()
+        self.validator = Validator(self.dynamics)
+
+    def plan(self, task: Task, deadline: float) -> PlanOutcome:
+        last = "no attempt within the budget"
+        cfg = TimingConfig(samples=self.samples, limit_scale=self.limit_scale)
+        for attempt in itertools.count(1):
+            if time.perf_counter() >= deadline:
+                return PlanOutcome(None, f"budget exhausted after {attempt - 1} attempts ({last})", {"attempts": attempt - 1})
+            path = plan_path(task, self.planner_config)
+            if path.waypoints is None:
+                last = f"plan: {path.failure}"
+                if "collision" in path.failure:  # start or goal itself: no retry can help
+                    return PlanOutcome(None, last, {"attempts": attempt})
+                continue
+            traj = time_path(path.waypoints, task.payload_kg if self.torque_constraint else None, self.dynamics, cfg)
+            if traj is None:
+                last = "time: TOPP-RA found no parameterization"
+                continue
+            verdict = self.validator.check(task, traj.t, traj.q, traj.qd, traj.qdd)
+            if verdict.valid:
+                return PlanOutcome(Trajectory(traj.t, traj.q, traj.qd, traj.qdd), "", {"attempts": attempt})
+            last = f"SPEC 6.{verdict.condition}: {verdict.reason}"
+
+
+class PlanFilter(_OmplToppra):
+    name = "plan-filter"
+    torque_constraint = False
+
+
+class ToppraTorque(_OmplToppra):
+    name = "toppra-torque"
+    torque_constraint = True

@@ -1,0 +1,142 @@
+"""Diffusion planner: encodings, projection, inpainting, a short overfit, and `plan` on two tasks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from pipeline.core.projection import project_profile
+from pipeline.core.validity import Validator
+from pipeline.datagen import DataParams, generate
+from pipeline.diffusion import encodings as enc
+from pipeline.diffusion.checkpoint import CheckpointError, load_checkpoint
+from pipeline.diffusion.data import load_arrays
+from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig
+from pipeline.train import TrainConfig, train
+
+
+def test_encodings_follow_the_paper():
+    assert enc.one_hot(5.2).tolist() == [1.0 if j == 6 else 0.0 for j in range(19)]  # ceil
+    assert enc.one_hot(6.0).argmax() == 6
+    assert enc.less_than(2.5).tolist() == [1.0 if j <= 3 else 0.0 for j in range(19)]
+    assert enc.numeric(9.0).tolist() == [0.5]
+    assert enc.inference_encoding("supported-range/one-hot", 4.1).argmax() == 5
+    assert enc.inference_encoding("supported-range", 4.1).sum() == 6  # less-than reading by default
+    rng = np.random.default_rng(0)
+    labels = np.array([7.3, 0.4, 12.0])
+    sr = enc.training_encoding("supported-range", labels, rng)
+    assert sr.sum(axis=1).tolist() == [9, 2, 13]  # ones for j <= ceil(m_i)
+    oh = enc.training_encoding("one-hot", np.full(2000, 7.3), rng)
+    idx = oh.argmax(axis=1)
+    assert idx.min() == 1 and idx.max() == 8 and len(np.unique(idx)) == 8  # p ~ U(0, m_i), ceil
+    lt = enc.training_encoding("less-than", np.full(50, 3.0), rng)
+    assert np.all(lt[:, 0] == 1) and np.all(lt[:, 4:] == 0)
+    assert enc.normalize(np.array([0.0, 1.0])).tolist() == [-1.0, 1.0]
+    with pytest.raises(enc.EncodingError, match="bogus"):
+        enc.check_encoding("bogus")
+
+
+def test_projection_satisfies_integration_and_boundaries():
+    rng = np.random.default_rng(1)
+    n = 64
+    start, goal = rng.uniform(-1, 1, 7), rng.uniform(-1, 1, 7)
+    q = np.linspace(start, goal, n)[None] + rng.normal(0, 0.05, (3, n, 7))
+    dq, ddq = rng.normal(0, 1, (3, n, 7)), rng.normal(0, 5, (3, n, 7))
+    pq_, pdq, pddq = project_profile(q, dq, ddq, start, goal, (1.0, 1.0, 5.0))
+    h = 1 / (n - 1)
+    assert np.allclose(np.diff(pq_, axis=1), h / 2 * (pdq[:, 1:] + pdq[:, :-1]), atol=1e-10)
+    assert np.allclose(np.diff(pdq, axis=1), h / 2 * (pddq[:, 1:] + pddq[:, :-1]), atol=1e-10)
+    assert np.allclose(pq_[:, 0], start) and np.allclose(pq_[:, -1], goal)
+    assert np.allclose(pdq[:, [0, -1]], 0) and np.allclose(pddq[:, [0, -1]], 0)
+    # a profile that already satisfies the constraints is left as it is
+    again = project_profile(pq_, pdq, pddq, start, goal, (1.0, 1.0, 5.0))
+    assert np.allclose(again[0], pq_) and np.allclose(again[2], pddq)
+
+
+@pytest.fixture(scope="module")
+def overfit(tmp_path_factory):
+    """A tiny generated dataset and a small model trained on it until it overfits."""
+    root = tmp_path_factory.mktemp("diff")
+    generate(DataParams(seed=21, n_tasks=2, shard_size=2, workers=1), root / "ds", progress=False)
+    cfg = TrainConfig(steps=250, batch_size=16, lr=3e-3, warmup_steps=10, log_every=25, down_dims=(16, 32, 64),
+                      val_fraction=0.5, threads=2)
+    record = train("one-hot", root / "ds", root / "m.pt", cfg, root / "loss.csv", progress=False)
+    return root, record
+
+
+def test_training_loss_falls_and_checkpoint_round_trips(overfit):
+    root, record = overfit
+    rows = (root / "loss.csv").read_text().splitlines()[1:]
+    losses = [float(r.split(",")[1]) for r in rows]
+    assert losses[-1] < 0.5 * losses[0], losses
+    model, cfg, norm, rec = load_checkpoint(root / "m.pt")
+    assert cfg.encoding == "one-hot" and cfg.payload_dim == 19 and rec["steps"] == 250
+    bad = root / "bad.pt"
+    bad.write_bytes((root / "m.pt").read_bytes()[:1000])
+    with pytest.raises(CheckpointError, match="bad.pt"):
+        load_checkpoint(bad)
+
+
+def test_inpainting_holds_endpoints_and_samples_approach_training_trajectory(overfit):
+    root, _ = overfit
+    arrays = load_arrays(root / "ds")
+    from pipeline.core.tasks import Task
+    from pipeline.task_sampler import TABLE
+
+    i = 0
+    task = Task("x", arrays["start"][i], arrays["goal"][i], 0.5 * arrays["label"][i], [TABLE])
+    planner = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(candidates=4, guidance_beta=0.0, project=False,
+                                                                        retime=False))
+    raw = planner._denoise(task, 4)
+    assert np.allclose(raw[:, 0, :7], task.start, atol=1e-5) and np.allclose(raw[:, -1, :7], task.goal, atol=1e-5)
+    assert np.allclose(raw[:, [0, -1], 7:21], 0.0, atol=1e-5)
+    # the sampled path is much closer to the trained trajectory than the straight line is
+    err = np.abs(raw[:, :, :7] - arrays["q"][i][None]).mean()
+    line = np.linspace(task.start, task.goal, raw.shape[1])
+    baseline = np.abs(line - arrays["q"][i]).mean()
+    assert err < 0.5 * baseline + 0.01, (err, baseline)
+
+
+def test_planned_trajectories_are_validated(overfit):
+    root, _ = overfit
+    arrays = load_arrays(root / "ds")
+    from pipeline.core.tasks import Task
+    from pipeline.task_sampler import TABLE
+
+    planner = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(candidates=4))
+    task = Task("x", arrays["start"][0], arrays["goal"][0], 2.0, [TABLE])
+    out = planner.plan(task, time.perf_counter() + 20)
+    assert out.trajectory is not None, out.failure
+    assert Validator().check(task, out.trajectory.t, out.trajectory.q, out.trajectory.qd, out.trajectory.qdd).valid
+    heavy = planner.plan(task.with_payload(40.0), time.perf_counter() + 20)  # beyond any static capacity
+    assert heavy.trajectory is None and "static torque" in heavy.failure
+
+
+def test_plan_cli_on_two_tasks(overfit, tmp_path):
+    root, _ = overfit
+    tasks = tmp_path / "tasks.json"
+    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "tasks", "--n", "2", "--seed", "8", "--out", str(tasks)],
+                         capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    out = tmp_path / "out.parquet"
+    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "plan", str(tasks), "--method", "diffusion-ddim",
+                          "--checkpoint", str(root / "m.pt"), "--out", str(out)], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    table = pq.read_table(out)
+    assert table.num_rows == 2 and table.column("method").to_pylist() == ["diffusion-ddim/one-hot"] * 2
+    assert all(t >= 0 for t in table.column("plan_time_s").to_pylist())
+    check = subprocess.run([sys.executable, "-m", "pipeline.cli", "validate", str(tasks), str(out)],
+                           capture_output=True, text=True)
+    assert check.returncode == 0, check.stdout + check.stderr  # every row marked successful re-validates
+    bad = subprocess.run([sys.executable, "-m", "pipeline.cli", "plan", str(tasks), "--method", "diffusion-ddim",
+                          "--encoding", "bogus", "--out", str(tmp_path / "x.parquet")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "bogus" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "x.parquet").exists()
