@@ -117,7 +117,7 @@ def test_planned_trajectories_are_validated(overfit):
     assert out.trajectory is not None, out.failure
     assert Validator().check(task, out.trajectory.t, out.trajectory.q, out.trajectory.qd, out.trajectory.qdd).valid
     heavy = planner.plan(task.with_payload(40.0), time.perf_counter() + 20)  # beyond any static capacity
-    assert heavy.trajectory is None and "static torque" in heavy.failure
+    assert heavy.trajectory is None and "static torque" in heavy.failure and heavy.info["candidates"] == 0
 
 
 def test_plan_cli_on_two_tasks(overfit, tmp_path):

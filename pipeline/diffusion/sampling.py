@@ -27,7 +27,7 @@ from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator
 from pipeline.diffusion.checkpoint import load_checkpoint
 from pipeline.diffusion.encodings import base_encoding, inference_encoding, normalize
-from pipeline.planners.base import PlanOutcome, Planner, Trajectory
+from pipeline.planners.base import PlanOutcome, Planner, Trajectory, endpoint_payload_failure
 
 DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models"
 
@@ -141,6 +141,9 @@ class DiffusionPlanner(Planner):
 
     def plan(self, task: Task, deadline: float) -> PlanOutcome:
         tried, last = 0, "no sample"
+        static = endpoint_payload_failure(task, self.dynamics)
+        if static:
+            return PlanOutcome(None, static, {"candidates": 0})
         for batch in range(self.cfg.batches):
             if batch and time.perf_counter() >= deadline:
                 break

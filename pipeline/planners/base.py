@@ -67,3 +67,18 @@ def run_task(planner: Planner, task: Task, validator: Validator) -> dict:
         "max_payload_kg": (verdict.max_payload_kg if verdict is not None and verdict.max_payload_kg is not None else float("nan")),
         "info": outcome.info,
     }
+
+
+def endpoint_payload_failure(task: Task, dynamics) -> str:
+    """'' if start and goal can both hold the task's payload at rest, else why not: no trajectory
+    between them can be valid (SPEC 6.6 fails at the first or last sample), so planners stop at once."""
+    from pipeline.core.dynamics import max_supported_payload
+
+    ends = np.vstack([task.start, task.goal])
+    zero = np.zeros_like(ends)
+    tau0, b = dynamics.affine_torque(ends, zero, zero)
+    cap = max_supported_payload(tau0, b)
+    if cap < task.payload_kg:
+        return (f"static torque at start/goal exceeds the limits at {task.payload_kg:g} kg "
+                f"(holds at most {max(cap, 0.0):.2f} kg at rest)")
+    return ""

@@ -15,7 +15,7 @@ from pipeline.core.dynamics import PayloadDynamics
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator
 from pipeline.plan import PlannerConfig, plan_path
-from pipeline.planners.base import PlanOutcome, Planner, Trajectory
+from pipeline.planners.base import PlanOutcome, Planner, Trajectory, endpoint_payload_failure
 from pipeline.timeparam import TimingConfig, time_path
 
 
@@ -32,6 +32,9 @@ class _OmplToppra(Planner):
 
     def plan(self, task: Task, deadline: float) -> PlanOutcome:
         last = "no attempt within the budget"
+        static = endpoint_payload_failure(task, self.dynamics)
+        if static:
+            return PlanOutcome(None, static, {"attempts": 0})
         cfg = TimingConfig(samples=self.samples, limit_scale=self.limit_scale)
         for attempt in itertools.count(1):
             if time.perf_counter() >= deadline:

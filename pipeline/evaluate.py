@@ -1,0 +1,299 @@
+"""Stage `evaluate`: every method on a fixed benchmark, the encoding sweep, workspace accessibility,
+metrics (DVC), plots and the report page.
+
+Each (method, payload) job plans all benchmark tasks in a fresh worker process (OMPL is seeded once
+per process) and returns SPEC section 5 rows; one Parquet table per method is written (zstd).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.core.tasks import Task, load_tasks, save_tasks, write_atomic
+
+PAPER = {  # figures quoted in the paper's text
+    "ddim_plan_time_s": 0.01,
+    "workspace_at_3x_nominal": 0.676,
+}
+
+
+@dataclass
+class EvalParams:
+    out: str = "reports/eval-quick"
+    seed: int = 2025
+    n_tasks: int = 50
+    payloads: list = field(default_factory=lambda: [3.0, 6.0, 9.0])
+    methods: list = field(default_factory=lambda: [
+        "diffusion-ddim/one-hot", "diffusion-ddim/numeric", "diffusion-ddim/less-than",
+        "diffusion-ddim/supported-range/less-than", "diffusion-ddim/supported-range/one-hot",
+        "diffusion-ddpm/one-hot", "plan-filter", "toppra-torque", "slsqp", "kinodynamic-rrt"])
+    reference: str = "diffusion-ddim/one-hot"
+    budget_s: float = 2.0
+    candidates: int = 8
+    workers: int = 2
+    models: str = "models"
+    sweep_tasks: int = 20
+    sweep_payloads: list = field(default_factory=lambda: list(range(0, 19, 2)))
+    sweep_encodings: list = field(default_factory=lambda: ["numeric", "one-hot", "less-than",
+                                                           "supported-range/less-than", "supported-range/one-hot"])
+    workspace_spacing_m: float = 0.1
+    workspace_height_m: float = 0.15
+    workspace_payloads: list = field(default_factory=lambda: [0.0, 3.0, 6.0, 9.0, 12.0])
+    workspace_methods: list = field(default_factory=lambda: ["diffusion-ddim/one-hot", "toppra-torque"])
+    record_tasks: int = 5  # MCAP recording of the first tasks of every method
+    training_data: str = "data/train-12k"
+
+    @classmethod
+    def from_dict(cls, raw: dict) -> "EvalParams":
+        unknown = sorted(set(raw) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"params evaluate: unknown key(s) {unknown}")
+        p = cls(**raw)
+        if p.n_tasks < 1 or p.budget_s <= 0 or any(m < 0 for m in p.payloads):
+            raise ValueError("params evaluate: n_tasks >= 1, budget_s > 0 and payloads >= 0 required")
+        return p
+
+
+def split_method(spec: str) -> tuple[str, str]:
+    """'diffusion-ddim/supported-range/one-hot' -> ('diffusion-ddim', 'supported-range/one-hot')."""
+    if spec.startswith("diffusion-"):
+        method, _, enc = spec.partition("/")
+        return method, enc or "one-hot"
+    return spec, "one-hot"
+
+
+def file_token(spec: str) -> str:
+    return spec.replace("/", "__")
+
+
+# ------------------------------------------------------------------ jobs
+
+def _job(args) -> tuple[str, float, list[dict]]:
+    spec, payload, tasks_path, p_dict, job_index = args
+    from pipeline.plan import seed_process
+    from pipeline.planners import make_planner, plan_tasks
+
+    p = EvalParams.from_dict(p_dict)
+    seed_process(p.seed * 1000 + job_index + 1)
+    method, enc = split_method(spec)
+    ckpt = str(Path(p.models) / f"{enc.split('/')[0]}.pt") if method.startswith("diffusion") else None
+    planner = make_planner(method, encoding=enc, checkpoint=ckpt, budget_s=p.budget_s, seed=p.seed + job_index,
+                           candidates=p.candidates)
+    tasks = [t.with_payload(payload) for t in load_tasks(tasks_path)]
+    rows = plan_tasks(planner, tasks, progress=False)
+    return spec, payload, rows
+
+
+def _run_jobs(jobs, workers: int, desc: str):
+    from tqdm import tqdm
+
+    ctx = mp.get_context("spawn")
+    out = []
+    with ctx.Pool(workers, maxtasksperchild=1) as pool, tqdm(total=len(jobs), desc=desc, unit="job") as bar:
+        for res in pool.imap_unordered(_job, jobs):
+            out.append(res)
+            bar.update()
+            bar.set_postfix(last=f"{res[0]}@{res[1]:g}kg {sum(r['success'] for r in res[2])}/{len(res[2])}")
+    return out
+
+
+def benchmark_tasks(p: EvalParams, path: Path) -> list[Task]:
+    from pipeline.task_sampler import sample_tasks
+
+    if path.exists():
+        tasks = load_tasks(path)
+        if len(tasks) >= p.n_tasks:
+            return tasks[: p.n_tasks]
+    tasks = sample_tasks(p.n_tasks, p.seed, payload_kg=p.payloads[0], prefix="e", progress=True)
+    save_tasks(path, tasks)
+    return tasks
+
+
+# ------------------------------------------------------------------ metrics
+
+def summarize(rows: list[dict]) -> dict:
+    n = len(rows)
+    ok = [r for r in rows if r["success"]]
+    times = np.array([r["plan_time_s"] for r in ok]) if ok else np.array([np.nan])
+    all_times = np.array([r["plan_time_s"] for r in rows])
+    return {"tasks": n, "success": len(ok), "success_rate": round(len(ok) / max(n, 1), 4),
+            "time_mean_s": _r(np.mean(times)), "time_median_s": _r(np.median(times)), "time_std_s": _r(np.std(times)),
+            "time_mean_all_s": _r(np.mean(all_times))}
+
+
+def _r(x) -> float | None:
+    return None if x is None or not np.isfinite(x) else round(float(x), 5)
+
+
+def compare(metrics: dict, reference: str) -> None:
+    for spec, per_payload in metrics.items():
+        for payload, m in per_payload.items():
+            ref = metrics.get(reference, {}).get(payload)
+            if not ref:
+                continue
+            m["time_factor_vs_ref"] = _r(m["time_mean_s"] / ref["time_mean_s"]) if m["time_mean_s"] and ref["time_mean_s"] else None
+            m["success_change_vs_ref_pct"] = (_r(100.0 * (m["success_rate"] - ref["success_rate"]) / ref["success_rate"])
+                                              if ref["success_rate"] else None)
+
+
+# ------------------------------------------------------------------ workspace
+
+def workspace_cells(p: EvalParams) -> list[tuple[float, float]]:
+    xs = np.round(np.arange(0.3, 0.7 + 1e-9, p.workspace_spacing_m), 4)
+    ys = np.round(np.arange(-0.45, 0.45 + 1e-9, p.workspace_spacing_m), 4)
+    return [(float(x), float(y)) for x in xs for y in ys]
+
+
+def best_goal_configuration(xy, height: float, rng: np.random.Generator, yaws: int = 13, restarts: int = 3):
+    """Payload-aware goal: among IK solutions over yaws in [-90, 90] deg and restarts, the collision-free
+    one with the largest static payload capacity. Returns (q or None, capacity)."""
+    from pipeline.core.dynamics import PayloadDynamics
+    from pipeline.core.ik import solve_ik, top_down_pose
+    from pipeline.core.scene import CollisionScene
+    from pipeline.task_sampler import TABLE, static_capacity
+
+    dyn = PayloadDynamics()
+    scene = CollisionScene([TABLE])
+    best, best_cap = None, -1.0
+    for yaw in np.linspace(-np.pi / 2, np.pi / 2, yaws):
+        target = top_down_pose([xy[0], xy[1], height], yaw)
+        for r in range(restarts):
+            q = solve_ik(target, rng, restarts=4 if r else 1)
+            if q is None or scene.in_collision(q):
+                continue
+            cap = static_capacity(q, dyn)
+            if cap > best_cap:
+                best, best_cap = q, cap
+    return best, best_cap
+
+
+def workspace_tasks(p: EvalParams, path: Path) -> tuple[list[Task], dict]:
+    from pipeline.core.robot import load_panda
+    from pipeline.task_sampler import TABLE
+
+    if path.exists():
+        tasks = load_tasks(path)
+        caps = json.loads(path.with_suffix(".caps.json").read_text())
+        return tasks, caps
+    start = load_panda().default_q
+    tasks, caps = [], {}
+    rng = np.random.default_rng(p.seed + 7)
+    from tqdm import tqdm
+
+    for i, xy in enumerate(tqdm(workspace_cells(p), desc="workspace IK", unit="cell")):
+        q, cap = best_goal_configuration(xy, p.workspace_height_m, rng)
+        tid = f"w{i:03d}_x{xy[0]:.2f}_y{xy[1]:+.2f}"
+        caps[tid] = {"x": xy[0], "y": xy[1], "static_capacity_kg": cap if q is not None else -1.0}
+        if q is not None:
+            tasks.append(Task(tid, start, q, 0.0, [TABLE]))
+    save_tasks(path, tasks)
+    write_atomic(path.with_suffix(".caps.json"), json.dumps(caps, indent=1).encode())
+    return tasks, caps
+
+
+# ------------------------------------------------------------------ the stage
+
+def evaluate(p: EvalParams) -> dict:
+    import pyarrow.parquet as pq
+
+    from pipeline.planners import rows_table
+    from pipeline.shards import write_table_atomic
+
+    out = Path(p.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    tasks_path = out / "tasks.json"
+    tasks = benchmark_tasks(p, tasks_path)
+
+    # 1. benchmark: methods x payloads
+    jobs = [(spec, float(m), str(tasks_path), asdict(p), i) for i, (spec, m) in
+            enumerate((s, m) for s in p.methods for m in p.payloads)]
+    results = _run_jobs(jobs, p.workers, "benchmark")
+    by_method: dict[str, list[dict]] = {}
+    metrics: dict[str, dict] = {}
+    for spec, payload, rows in sorted(results, key=lambda r: (p.methods.index(r[0]), r[1])):
+        by_method.setdefault(spec, []).extend(rows)
+        metrics.setdefault(spec, {})[f"{payload:g}kg"] = summarize(rows)
+    compare(metrics, p.reference)
+    for spec, rows in by_method.items():
+        write_table_atomic(out / f"{file_token(spec)}.parquet", rows_table(rows))
+    if p.record_tasks:
+        from pipeline.record import record_trajectories
+
+        task_map = {t.id: t for t in tasks}
+        keep = {t.id for t in tasks[: p.record_tasks]}
+        rec_rows = [r for rows in by_method.values() for r in rows if r["task_id"] in keep]
+        record_trajectories(out / "recordings.mcap", rec_rows,
+                            {tid: task_map[tid] for tid in keep})
+
+    # 2. encoding sweep: success against payload for the encodings (DDIM)
+    sweep_path = out / "sweep_tasks.json"
+    save_tasks(sweep_path, tasks[: p.sweep_tasks])
+    sweep_jobs = [(f"diffusion-ddim/{enc}", float(m), str(sweep_path), asdict(p), 10_000 + i)
+                  for i, (enc, m) in enumerate((e, m) for e in p.sweep_encodings for m in p.sweep_payloads)]
+    sweep = {}
+    for spec, payload, rows in _run_jobs(sweep_jobs, p.workers, "encoding sweep"):
+        sweep.setdefault(spec.split("/", 1)[1], {})[f"{payload:g}"] = summarize(rows)["success_rate"]
+    sweep = {e: dict(sorted(v.items(), key=lambda kv: float(kv[0]))) for e, v in sweep.items()}
+    data_support = training_label_support(p)
+
+    # 3. workspace accessibility
+    ws_path = out / "workspace_tasks.json"
+    ws_tasks, caps = workspace_tasks(p, ws_path)
+    ws_jobs = [(spec, float(m), str(ws_path), asdict(p), 20_000 + i)
+               for i, (spec, m) in enumerate((s, m) for s in p.workspace_methods for m in p.workspace_payloads)]
+    workspace = {"cells": caps, "methods": {}}
+    n_cells = len(caps)
+    for spec, payload, rows in _run_jobs(ws_jobs, p.workers, "workspace"):
+        workspace["methods"].setdefault(spec, {})[f"{payload:g}"] = [r["task_id"] for r in rows if r["success"]]
+    workspace["static_bound"] = {f"{m:g}": [tid for tid, c in caps.items() if c["static_capacity_kg"] >= m]
+                                 for m in p.workspace_payloads}
+    fractions = {spec: {m: round(len(v) / n_cells, 4) for m, v in per.items()} for spec, per in workspace["methods"].items()}
+    fractions["static-bound"] = {m: round(len(v) / n_cells, 4) for m, v in workspace["static_bound"].items()}
+    write_atomic(out / "workspace.json", json.dumps(workspace, indent=1).encode())
+
+    summary = {"benchmark": metrics, "encoding_sweep": sweep, "training_label_support": data_support,
+               "workspace_fraction": fractions, "workspace_cells": n_cells, "wall_s": round(time.perf_counter() - t_start, 1),
+               "params": asdict(p)}
+    write_atomic(out / "metrics.json", json.dumps(summary, indent=1).encode())
+    from pipeline.report import write_report
+
+    write_report(summary, out)
+    return summary
+
+
+def training_label_support(p: EvalParams) -> dict:
+    """Fraction of training trajectories whose label supports each sweep payload (label >= p)."""
+    import pyarrow.parquet as pq
+
+    d = Path(p.training_data)
+    if not (d / "manifest.json").exists():
+        return {}
+    manifest = json.loads((d / "manifest.json").read_text())
+    labels = np.concatenate([pq.read_table(d / e["name"], columns=["max_payload_kg"]).column(0).to_numpy()
+                             for e in manifest["shards"] if e["rows"]])
+    return {f"{m:g}": round(float(np.mean(labels >= m)), 4) for m in p.sweep_payloads}
+
+
+def register_cli(sub) -> None:
+    p = sub.add_parser("evaluate", help="benchmark every method, the encodings and the workspace (reports)")
+    p.add_argument("--params", default="params.yaml")
+    p.add_argument("--section", default="evaluate")
+    p.set_defaults(func=_cmd_evaluate)
+
+
+def _cmd_evaluate(args) -> int:
+    from pipeline.params import load_params, section
+
+    p = EvalParams.from_dict(dict(section(load_params(args.params), args.section, args.params)))
+    s = evaluate(p)
+    for spec, per in s["benchmark"].items():
+        print(spec, {k: v["success_rate"] for k, v in per.items()})
+    return 0

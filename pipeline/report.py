@@ -1,0 +1,168 @@
+"""Plots (matplotlib, PNG) and the report page for the evaluation stage."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.core.tasks import write_atomic
+
+
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    write_atomic(path, buf.getvalue())
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_benchmark(metrics: dict, reference: str, out: Path) -> None:
+    plt = _plt()
+    methods = list(metrics)
+    payloads = list(next(iter(metrics.values())).keys())
+    fig, axes = plt.subplots(2, 2, figsize=(13, 8))
+    width = 0.8 / len(payloads)
+    x = np.arange(len(methods))
+    panels = [("time_factor_vs_ref", f"(a) mean planning time / {reference}", True),
+              ("success_change_vs_ref_pct", f"(b) success change vs {reference} (%)", False),
+              ("success_rate", "(c) success rate", False),
+              ("time_std_s", "(d) std of planning time (s)", True)]
+    for ax, (key, title, log) in zip(axes.flat, panels):
+        for j, pl in enumerate(payloads):
+            vals = [metrics[m][pl].get(key) for m in methods]
+            vals = [np.nan if v is None else v for v in vals]
+            ax.bar(x + j * width - 0.4 + width / 2, vals, width, label=pl)
+        ax.set_xticks(x)
+        ax.set_xticklabels(methods, rotation=35, ha="right", fontsize=8)
+        ax.set_title(title)
+        if log:
+            ax.set_yscale("log")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0, 0].legend(title="payload")
+    fig.tight_layout()
+    _save(fig, out / "benchmark.png")
+
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for m in methods:
+        pts = [(metrics[m][pl]["time_mean_s"], metrics[m][pl]["success_rate"]) for pl in payloads]
+        xs = [a if a else np.nan for a, _ in pts]
+        ax.plot(xs, [b for _, b in pts], "o-", label=m)
+        for (a, b), pl in zip(pts, payloads):
+            if a:
+                ax.annotate(pl, (a, b), fontsize=6)
+    ax.set_xscale("log")
+    ax.set_xlabel("mean time to first valid solution (s)")
+    ax.set_ylabel("success rate")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    _save(fig, out / "success_vs_time.png")
+
+
+def plot_encoding_sweep(sweep: dict, support: dict, out: Path) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    encs = list(sweep)
+    payloads = list(next(iter(sweep.values())).keys()) if sweep else []
+    x = np.arange(len(payloads))
+    width = 0.8 / max(len(encs), 1)
+    for j, e in enumerate(encs):
+        ax.bar(x + j * width - 0.4 + width / 2, [sweep[e][p] for p in payloads], width, label=e)
+    if support:
+        ax.plot(x, [support.get(p, np.nan) for p in payloads], "k--o", label="training labels >= payload")
+    ax.set_xticks(x)
+    ax.set_xticklabels([f"{p} kg" for p in payloads])
+    ax.set_ylabel("success rate (DDIM)")
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=8)
+    ax.grid(axis="y", alpha=0.3)
+    _save(fig, out / "encoding_sweep.png")
+
+
+def plot_workspace(fractions: dict, workspace: dict, out: Path) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, per in fractions.items():
+        ms = sorted(per, key=float)
+        ax.plot([float(m) for m in ms], [per[m] for m in ms], "--" if name == "static-bound" else "o-", label=name)
+    ax.axvline(9.0, color="grey", lw=0.8)
+    ax.set_xlabel("payload (kg)")
+    ax.set_ylabel("accessible fraction of the pick region")
+    ax.set_ylim(0, 1.05)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    _save(fig, out / "workspace_curves.png")
+
+    cells = workspace["cells"]
+    xs = sorted({c["x"] for c in cells.values()})
+    ys = sorted({c["y"] for c in cells.values()})
+    sources = dict(workspace["methods"])
+    sources["static-bound"] = workspace["static_bound"]
+    payload = "9" if "9" in workspace["static_bound"] else sorted(workspace["static_bound"], key=float)[-1]
+    fig, axes = plt.subplots(1, len(sources), figsize=(4 * len(sources), 4.2), squeeze=False)
+    for ax, (name, per) in zip(axes[0], sources.items()):
+        grid = np.zeros((len(ys), len(xs)))
+        ok = set(per.get(payload, []))
+        for tid, c in cells.items():
+            grid[ys.index(c["y"]), xs.index(c["x"])] = 1.0 if tid in ok else 0.0
+        ax.imshow(grid, origin="lower", extent=[xs[0], xs[-1], ys[0], ys[-1]], cmap="RdYlGn", vmin=0, vmax=1, aspect="auto")
+        ax.set_title(f"{name} @ {payload} kg: {grid.mean():.0%}", fontsize=9)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+    _save(fig, out / "workspace_heatmaps.png")
+
+
+def write_report(summary: dict, out: Path) -> None:
+    p = summary["params"]
+    metrics = summary["benchmark"]
+    plot_benchmark(metrics, p["reference"], out)
+    if summary["encoding_sweep"]:
+        plot_encoding_sweep(summary["encoding_sweep"], summary["training_label_support"], out)
+    import json
+
+    ws = json.loads((out / "workspace.json").read_text())
+    plot_workspace(summary["workspace_fraction"], ws, out)
+    payloads = list(next(iter(metrics.values())).keys())
+    lines = ["# Evaluation report", "",
+             f"{p['n_tasks']} tabletop tasks (SPEC section 3, seed {p['seed']}, `tasks.json`) x payloads "
+             f"{', '.join(payloads)}; budget {p['budget_s']} s per task; every row re-validated by SPEC section 6. "
+             f"Wall time {summary['wall_s']} s. Reproduce: `supernominal evaluate --section <profile>`.", "",
+             "## Success rate and time to first valid solution", "",
+             "| method | " + " | ".join(f"{pl} success | {pl} median s | {pl} mean s" for pl in payloads) + " |",
+             "|---|" + "---|" * (3 * len(payloads))]
+    for m, per in metrics.items():
+        cells = []
+        for pl in payloads:
+            v = per[pl]
+            cells += [f"{v['success_rate']:.0%}", f"{v['time_median_s']}" if v["time_median_s"] is not None else "-",
+                      f"{v['time_mean_s']}" if v["time_mean_s"] is not None else "-"]
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    lines += ["", "![benchmark](benchmark.png)", "", "![success vs time](success_vs_time.png)", "",
+              "## Payload encodings (DDIM)", "", "![encodings](encoding_sweep.png)", "",
+              "| encoding | " + " | ".join(f"{k} kg" for k in next(iter(summary["encoding_sweep"].values()), {})) + " |",
+              "|---|" + "---|" * len(next(iter(summary["encoding_sweep"].values()), {}))]
+    for e, per in summary["encoding_sweep"].items():
+        lines.append(f"| {e} | " + " | ".join(f"{v:.0%}" for v in per.values()) + " |")
+    if summary["training_label_support"]:
+        lines.append("| training labels >= payload | " + " | ".join(f"{v:.0%}" for v in summary["training_label_support"].values()) + " |")
+    lines += ["", "## Workspace accessibility", "",
+              f"{summary['workspace_cells']} top-down TCP positions over the pick region, {p['workspace_spacing_m']} m spacing, "
+              f"{p['workspace_height_m']} m above the table, from the SRDF `default` pose; goal IK chosen for the largest static "
+              "payload margin (over yaw and restarts). Paper: 67.6% at more than 3x nominal.", "",
+              "| method | " + " | ".join(f"{m} kg" for m in next(iter(summary["workspace_fraction"].values()))) + " |",
+              "|---|" + "---|" * len(next(iter(summary["workspace_fraction"].values())))]
+    for name, per in summary["workspace_fraction"].items():
+        lines.append(f"| {name} | " + " | ".join(f"{v:.1%}" for v in per.values()) + " |")
+    lines += ["", "![workspace curves](workspace_curves.png)", "", "![workspace heat maps](workspace_heatmaps.png)", ""]
+    write_atomic(out / "REPORT.md", "\n".join(lines).encode())
