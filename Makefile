@@ -2,7 +2,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv repro test bench clean
+.PHONY: venv repro test bench models eval-full clean
 
 venv: $(STAMP)
 
@@ -22,6 +22,17 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/datagen.py
+
+# The shipped models (models/*.pt): 12,000 tasks of training data, then train_ship for each encoding
+models: $(STAMP)
+	$(VENV)/bin/supernominal datagen --n 12000 --seed 1 --out data/train-12k --report data/train-12k-report
+	for e in one-hot numeric less-than supported-range; do \
+	  $(VENV)/bin/supernominal train --encoding $$e --data data/train-12k --section train_ship \
+	    --out models/$$e.pt --loss-csv reports/train/ship-$$e.csv || exit 1; done
+
+# The committed evaluation (reports/eval, reports/metrics.json) on the shipped models
+eval-full: $(STAMP)
+	$(VENV)/bin/supernominal evaluate --section evaluate_full
 
 clean:
 	rm -rf $(VENV) data

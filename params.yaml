@@ -32,3 +32,46 @@ train_ship:
   warmup_steps: 150
   log_every: 100
   down_dims: [32, 64, 128]
+
+# Default profile of the evaluation (inside `make repro`): a reduced benchmark on the models trained above.
+evaluate:
+  out: reports/eval-quick
+  metrics: reports/metrics-quick.json
+  models: models/repro
+  training_data: datasets/panda-tabletop
+  seed: 2025
+  n_tasks: 40
+  payloads: [3.0, 6.0, 9.0]
+  methods: [diffusion-ddim/one-hot, diffusion-ddim/numeric, diffusion-ddim/less-than,
+            diffusion-ddim/supported-range/less-than, diffusion-ddim/supported-range/one-hot,
+            diffusion-ddpm/one-hot, plan-filter, toppra-torque, slsqp, kinodynamic-rrt]
+  budget_s: 2.0
+  candidates: 8
+  workers: 2
+  sweep_tasks: 10
+  sweep_payloads: [0, 2, 4, 6, 8, 10, 12, 14, 16, 18]
+  workspace_spacing_m: 0.1
+  workspace_payloads: [0.0, 3.0, 6.0, 9.0, 12.0]
+  record_tasks: 5
+
+# The committed results in reports/eval (quoted in README), on the shipped models:
+#   supernominal evaluate --section evaluate_full
+evaluate_full:
+  out: reports/eval
+  metrics: reports/metrics.json
+  models: models
+  training_data: data/train-12k
+  seed: 2025
+  n_tasks: 100
+  payloads: [3.0, 6.0, 9.0]
+  methods: [diffusion-ddim/one-hot, diffusion-ddim/numeric, diffusion-ddim/less-than,
+            diffusion-ddim/supported-range/less-than, diffusion-ddim/supported-range/one-hot,
+            diffusion-ddpm/one-hot, plan-filter, toppra-torque, slsqp, kinodynamic-rrt]
+  budget_s: 2.0
+  candidates: 8
+  workers: 2
+  sweep_tasks: 20
+  sweep_payloads: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18]
+  workspace_spacing_m: 0.05
+  workspace_payloads: [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0]
+  record_tasks: 5

@@ -27,6 +27,7 @@ PAPER = {  # figures quoted in the paper's text
 @dataclass
 class EvalParams:
     out: str = "reports/eval-quick"
+    metrics: str = "reports/metrics-quick.json"  # DVC metrics: success rates and times per method and payload
     seed: int = 2025
     n_tasks: int = 50
     payloads: list = field(default_factory=lambda: [3.0, 6.0, 9.0])
@@ -75,8 +76,9 @@ def file_token(spec: str) -> str:
 
 # ------------------------------------------------------------------ jobs
 
-def _job(args) -> tuple[str, float, list[dict]]:
-    spec, payload, tasks_path, p_dict, job_index = args
+def _job(args) -> list[tuple[str, float, list[dict]]]:
+    """One method on every task at each payload of the job, in this (fresh) process."""
+    spec, payloads, tasks_path, p_dict, job_index = args
     from pipeline.plan import seed_process
     from pipeline.planners import make_planner, plan_tasks
 
@@ -86,21 +88,21 @@ def _job(args) -> tuple[str, float, list[dict]]:
     ckpt = str(Path(p.models) / f"{enc.split('/')[0]}.pt") if method.startswith("diffusion") else None
     planner = make_planner(method, encoding=enc, checkpoint=ckpt, budget_s=p.budget_s, seed=p.seed + job_index,
                            candidates=p.candidates)
-    tasks = [t.with_payload(payload) for t in load_tasks(tasks_path)]
-    rows = plan_tasks(planner, tasks, progress=False)
-    return spec, payload, rows
+    tasks = load_tasks(tasks_path)
+    return [(spec, float(m), plan_tasks(planner, [t.with_payload(m) for t in tasks], progress=False)) for m in payloads]
 
 
-def _run_jobs(jobs, workers: int, desc: str):
+def _run_jobs(jobs, workers: int, desc: str) -> list[tuple[str, float, list[dict]]]:
     from tqdm import tqdm
 
     ctx = mp.get_context("spawn")
     out = []
-    with ctx.Pool(workers, maxtasksperchild=1) as pool, tqdm(total=len(jobs), desc=desc, unit="job") as bar:
+    with ctx.Pool(min(workers, len(jobs)), maxtasksperchild=1) as pool, tqdm(total=len(jobs), desc=desc, unit="method") as bar:
         for res in pool.imap_unordered(_job, jobs):
-            out.append(res)
+            out.extend(res)
             bar.update()
-            bar.set_postfix(last=f"{res[0]}@{res[1]:g}kg {sum(r['success'] for r in res[2])}/{len(res[2])}")
+            bar.set_postfix(last=res[0][0], success=" ".join(f"{m:g}kg:{sum(r['success'] for r in rows)}/{len(rows)}"
+                                                              for _, m, rows in res))
     return out
 
 
@@ -213,8 +215,7 @@ def evaluate(p: EvalParams) -> dict:
     tasks = benchmark_tasks(p, tasks_path)
 
     # 1. benchmark: methods x payloads
-    jobs = [(spec, float(m), str(tasks_path), asdict(p), i) for i, (spec, m) in
-            enumerate((s, m) for s in p.methods for m in p.payloads)]
+    jobs = [(spec, [float(m) for m in p.payloads], str(tasks_path), asdict(p), i) for i, spec in enumerate(p.methods)]
     results = _run_jobs(jobs, p.workers, "benchmark")
     by_method: dict[str, list[dict]] = {}
     metrics: dict[str, dict] = {}
@@ -236,8 +237,8 @@ def evaluate(p: EvalParams) -> dict:
     # 2. encoding sweep: success against payload for the encodings (DDIM)
     sweep_path = out / "sweep_tasks.json"
     save_tasks(sweep_path, tasks[: p.sweep_tasks])
-    sweep_jobs = [(f"diffusion-ddim/{enc}", float(m), str(sweep_path), asdict(p), 10_000 + i)
-                  for i, (enc, m) in enumerate((e, m) for e in p.sweep_encodings for m in p.sweep_payloads)]
+    sweep_jobs = [(f"diffusion-ddim/{enc}", [float(m) for m in p.sweep_payloads], str(sweep_path), asdict(p), 10_000 + i)
+                  for i, enc in enumerate(p.sweep_encodings)]
     sweep = {}
     for spec, payload, rows in _run_jobs(sweep_jobs, p.workers, "encoding sweep"):
         sweep.setdefault(spec.split("/", 1)[1], {})[f"{payload:g}"] = summarize(rows)["success_rate"]
@@ -247,8 +248,8 @@ def evaluate(p: EvalParams) -> dict:
     # 3. workspace accessibility
     ws_path = out / "workspace_tasks.json"
     ws_tasks, caps = workspace_tasks(p, ws_path)
-    ws_jobs = [(spec, float(m), str(ws_path), asdict(p), 20_000 + i)
-               for i, (spec, m) in enumerate((s, m) for s in p.workspace_methods for m in p.workspace_payloads)]
+    ws_jobs = [(spec, [float(m) for m in p.workspace_payloads], str(ws_path), asdict(p), 20_000 + i)
+               for i, spec in enumerate(p.workspace_methods)]
     workspace = {"cells": caps, "methods": {}}
     n_cells = len(caps)
     for spec, payload, rows in _run_jobs(ws_jobs, p.workers, "workspace"):
@@ -263,6 +264,9 @@ def evaluate(p: EvalParams) -> dict:
                "workspace_fraction": fractions, "workspace_cells": n_cells, "wall_s": round(time.perf_counter() - t_start, 1),
                "params": asdict(p)}
     write_atomic(out / "metrics.json", json.dumps(summary, indent=1).encode())
+    headline = {spec: {pl: {k: v[k] for k in ("success_rate", "time_median_s", "time_mean_s")} for pl, v in per.items()}
+                for spec, per in metrics.items()}
+    write_atomic(Path(p.metrics), json.dumps({"benchmark": headline, "workspace_fraction": fractions}, indent=1).encode())
     from pipeline.report import write_report
 
     write_report(summary, out)

@@ -116,7 +116,10 @@ def plot_workspace(fractions: dict, workspace: dict, out: Path) -> None:
         ok = set(per.get(payload, []))
         for tid, c in cells.items():
             grid[ys.index(c["y"]), xs.index(c["x"])] = 1.0 if tid in ok else 0.0
-        ax.imshow(grid, origin="lower", extent=[xs[0], xs[-1], ys[0], ys[-1]], cmap="RdYlGn", vmin=0, vmax=1, aspect="auto")
+        hx = (xs[1] - xs[0]) / 2 if len(xs) > 1 else 0.025
+        hy = (ys[1] - ys[0]) / 2 if len(ys) > 1 else 0.025
+        ax.imshow(grid, origin="lower", extent=[xs[0] - hx, xs[-1] + hx, ys[0] - hy, ys[-1] + hy], cmap="RdYlGn",
+                  vmin=0, vmax=1, aspect="auto")
         ax.set_title(f"{name} @ {payload} kg: {grid.mean():.0%}", fontsize=9)
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
