@@ -22,6 +22,8 @@ VARIANTS = {
     "time scaling only": dict(project=False, retime=True),
     "projection + time scaling": dict(project=True, retime=True),
     "projection + time scaling, no guidance": dict(project=True, retime=True, guidance_beta=0.0),
+    "+ torque guidance (beta 0.02)": dict(project=True, retime=True, torque_beta=0.02),
+    "+ torque guidance (beta 0.1)": dict(project=True, retime=True, torque_beta=0.1),
 }
 
 
@@ -30,7 +32,8 @@ def run_variant(tasks, payloads, models: Path, candidates: int, batches: int, **
     from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig
     from pipeline.planners.base import run_task
 
-    planner = DiffusionPlanner(models / "one-hot.pt", "one-hot", SamplerConfig(candidates=candidates, batches=batches, **kw))
+    planner = DiffusionPlanner(models / "one-hot.pt", "one-hot",
+                               SamplerConfig(candidates=candidates, batches=batches, first_batch=0, **kw))
     planner.prepare()
     validator = Validator()
     out = {}

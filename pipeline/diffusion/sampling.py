@@ -37,9 +37,11 @@ class SamplerConfig:
     scheduler: str = "ddim"  # ddim | ddpm
     steps: int | None = None  # default 5 for DDIM, 25 for DDPM (the paper's)
     candidates: int = 8  # K samples per batch (best-of-K)
-    batches: int = 2  # batches tried before giving up (within the time budget)
+    batches: int = 2  # batches of K tried before giving up (within the time budget)
+    first_batch: int = 1  # a first, single-sample try: most tasks end here, at batch-1 latency (0 = skip)
     guidance_beta: float = 0.05  # collision-guidance step on normalized positions
     guidance_margin_m: float = 0.02
+    torque_beta: float = 0.0  # torque-guidance step (0 = off): pushes samples inside the torque limits
     limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
     project: bool = True
     retime: bool = True
@@ -72,6 +74,7 @@ class DiffusionPlanner(Planner):
         self.dynamics = PayloadDynamics()
         self.validator = Validator(self.dynamics)
         self.torch_panda = TorchPanda(torch.float32)
+        self._torch_dyn = None
         self.generator = torch.Generator().manual_seed(self.cfg.seed)
         n = self.mcfg.horizon
         self.n = n
@@ -108,6 +111,8 @@ class DiffusionPlanner(Planner):
             x = self.scheduler.step(eps, ts, x, generator=self.generator).prev_sample
             if boxes is not None:
                 x = self._guide(x, boxes)
+            if self.cfg.torque_beta > 0:
+                x = self._guide_torque(x, task.payload_kg)
             x = self._inpaint(x, start_n, goal_n)
         return self.norm.unnormalize(x.numpy().astype(np.float64))
 
@@ -120,6 +125,27 @@ class DiffusionPlanner(Planner):
         x = x.clone()
         x[:, :, :7] -= self.cfg.guidance_beta * grad.clamp(-10.0, 10.0)
         return x
+
+    def _guide_torque(self, x: torch.Tensor, payload_kg: float) -> torch.Tensor:
+        """Gradient step on the torque-limit violation at the target payload, evaluated with the
+        sample's own duration; its static part pulls the path into configurations that can hold
+        the payload, which no time scaling can fix afterwards."""
+        from pipeline.core.torch_dynamics import torque_violation_cost
+
+        if self._torch_dyn is None:
+            from pipeline.core.torch_dynamics import TorchPayloadDynamics
+
+            self._torch_dyn = TorchPayloadDynamics(torch.float32)
+        lo = torch.tensor(self.norm.lo, dtype=torch.float32)
+        span = torch.tensor(self.norm.hi - self.norm.lo, dtype=torch.float32)
+        with torch.enable_grad():
+            xn = x.clone().requires_grad_(True)
+            raw = (xn + 1.0) * 0.5 * span + lo
+            dur = torch.exp(raw[..., 21].mean(dim=-1))
+            cost = torque_violation_cost(self._torch_dyn, raw[..., :7], raw[..., 7:14], raw[..., 14:21], dur,
+                                         payload_kg, limit_scale=0.95).sum()
+            (grad,) = torch.autograd.grad(cost, xn)
+        return x - self.cfg.torque_beta * grad.clamp(-10.0, 10.0)
 
     # ------------------------------------------------------------------ to trajectories
     def to_trajectories(self, task: Task, raw: np.ndarray) -> list[Trajectory | None]:
@@ -144,10 +170,11 @@ class DiffusionPlanner(Planner):
         static = endpoint_payload_failure(task, self.dynamics)
         if static:
             return PlanOutcome(None, static, {"candidates": 0})
-        for batch in range(self.cfg.batches):
+        sizes = ([self.cfg.first_batch] if self.cfg.first_batch else []) + [self.cfg.candidates] * self.cfg.batches
+        for batch, size in enumerate(sizes):
             if batch and time.perf_counter() >= deadline:
                 break
-            for traj in self.to_trajectories(task, self._denoise(task, self.cfg.candidates)):
+            for traj in self.to_trajectories(task, self._denoise(task, size)):
                 tried += 1
                 if traj is None:
                     last = "static torque above the limit along the sampled path"
