@@ -1,0 +1,73 @@
+"""The evaluation stage at a tiny size: tables, metrics, report and figures, every success re-checked."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+
+import pyarrow.parquet as pq
+import pytest
+
+from pipeline.core.tasks import load_tasks
+from pipeline.core.validity import Validator
+from pipeline.datagen import DataParams, generate
+from pipeline.evaluate import EvalParams, evaluate, file_token, split_method
+from pipeline.shards import read_matrix
+from pipeline.train import TrainConfig, train
+
+
+def test_split_method():
+    assert split_method("diffusion-ddim/supported-range/one-hot") == ("diffusion-ddim", "supported-range/one-hot")
+    assert split_method("toppra-torque") == ("toppra-torque", "one-hot")
+    assert file_token("diffusion-ddim/one-hot") == "diffusion-ddim__one-hot"
+    with pytest.raises(ValueError, match="bogus"):
+        EvalParams.from_dict({"bogus": 1})
+
+
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory):
+    root = tmp_path_factory.mktemp("eval")
+    generate(DataParams(seed=31, n_tasks=2, shard_size=2, workers=1), root / "ds", progress=False)
+    train("one-hot", root / "ds", root / "models" / "one-hot.pt",
+          TrainConfig(steps=30, batch_size=8, down_dims=(16, 32, 64), log_every=10, val_fraction=0.5), progress=False)
+    p = EvalParams(out=str(root / "out"), metrics=str(root / "metrics.json"), models=str(root / "models"),
+                   training_data=str(root / "ds"), n_tasks=2, payloads=[3.0, 40.0],
+                   methods=["diffusion-ddim/one-hot", "toppra-torque"], budget_s=1.0, candidates=2, workers=2,
+                   sweep_tasks=1, sweep_payloads=[0, 4], sweep_encodings=["one-hot"], workspace_spacing_m=0.4,
+                   workspace_payloads=[0.0, 40.0], workspace_methods=["toppra-torque"], record_tasks=1)
+    return root, p, evaluate(p)
+
+
+def test_tables_metrics_and_report(evaluated):
+    root, p, summary = evaluated
+    out = root / "out"
+    tasks = {t.id: t for t in load_tasks(out / "tasks.json")}
+    assert len(tasks) == 2
+    validator = Validator()
+    for spec in p.methods:
+        table = pq.read_table(out / f"{file_token(spec)}.parquet")
+        assert table.num_rows == 4  # 2 tasks x 2 payloads
+        assert set(table.column("payload_kg").to_pylist()) == {3.0, 40.0}
+        for i in range(table.num_rows):
+            if not table.column("success")[i].as_py():
+                assert table.column("failure")[i].as_py()
+                continue
+            task = tasks[table.column("task_id")[i].as_py()].with_payload(table.column("payload_kg")[i].as_py())
+            t = table.column("t")[i].values.to_numpy()
+            verdict = validator.check(task, t, *(read_matrix(table.column(c), i) for c in ("q", "qd", "qdd")))
+            assert verdict.valid, verdict.reason
+        # 40 kg exceeds what any pose of the Panda holds: every such attempt fails
+        heavy = [s for s, m in zip(table.column("success").to_pylist(), table.column("payload_kg").to_pylist()) if m == 40.0]
+        assert heavy == [False, False]
+    m = summary["benchmark"]
+    assert set(m) == set(p.methods) and set(m["toppra-torque"]) == {"3kg", "40kg"}
+    assert m["toppra-torque"]["40kg"]["success_rate"] == 0.0
+    assert m["diffusion-ddim/one-hot"]["3kg"]["time_factor_vs_ref"] == 1.0
+    assert summary["workspace_fraction"]["static-bound"]["40"] == 0.0
+    assert summary["workspace_fraction"]["static-bound"]["0"] > 0.5
+    assert json.loads((root / "metrics.json").read_text())["benchmark"].keys() == m.keys()
+    report = (out / "REPORT.md").read_text()
+    for fig in ("benchmark.png", "success_vs_time.png", "encoding_sweep.png", "workspace_curves.png",
+                "workspace_heatmaps.png"):
+        assert (out / fig).read_bytes()[:4] == b"\x89PNG" and fig in report
+    assert (out / "recordings.mcap").stat().st_size > 0
