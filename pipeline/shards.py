@@ -59,11 +59,20 @@ def rows_to_table(rows: list[dict], schema: pa.Schema) -> pa.Table:
     return pa.table(cols, schema=schema)
 
 
-def write_table_atomic(path: str | os.PathLike, table: pa.Table) -> None:
-    """Parquet (zstd) to a temporary name in the same folder, then renamed: never half-written."""
+def table_to_parquet(table: pa.Table) -> bytes:
+    """The Parquet (zstd) file of `table` as bytes (what a remote shard job sends back)."""
     buf = io.BytesIO()
     pq.write_table(table, buf, compression="zstd")
-    write_atomic(path, buf.getvalue())
+    return buf.getvalue()
+
+
+def write_table_atomic(path: str | os.PathLike, table: pa.Table) -> None:
+    """Parquet (zstd) to a temporary name in the same folder, then renamed: never half-written."""
+    write_atomic(path, table_to_parquet(table))
+
+
+# write_atomic's temporary files: ".<final name>.<random>.tmp" beside the final file
+TEMP_GLOB = ".*.tmp"
 
 
 def read_matrix(column: pa.ChunkedArray, i: int, ncols: int = 7) -> np.ndarray | None:
@@ -80,15 +89,22 @@ def write_manifest(path: str | os.PathLike, manifest: dict) -> None:
 
 
 def verify_shard(path: Path, entry: dict) -> str:
-    """'' if the shard at `path` matches its manifest entry (rows and sha256), else the problem."""
-    if not path.exists():
+    """'' if the shard at `path` matches its manifest entry (rows and sha256), else the problem.
+
+    The checksum covers truncation and any flipped byte; the row count is read from the Parquet
+    footer, so a record that names the wrong count (or a file that is not Parquet) fails too."""
+    path = Path(path)
+    if not isinstance(entry, dict) or not isinstance(entry.get("sha256"), str) \
+            or not isinstance(entry.get("rows"), int) or isinstance(entry.get("rows"), bool):
+        return "record lacks sha256/rows"
+    if not path.is_file():
         return "missing"
-    if sha256_file(path) != entry.get("sha256"):
+    if sha256_file(path) != entry["sha256"]:
         return "checksum mismatch"
     try:
         rows = pq.ParquetFile(path).metadata.num_rows
     except Exception as exc:  # pyarrow raises several types on corrupt files
         return f"unreadable ({exc})"
-    if rows != entry.get("rows"):
-        return f"row count {rows} != {entry.get('rows')}"
+    if rows != entry["rows"]:
+        return f"row count {rows} != {entry['rows']}"
     return ""
