@@ -48,7 +48,8 @@ def _cmd_datagen(args) -> int:
 
     cls, raw = _data_params(args)
     for key, val in (("n_tasks", args.n), ("seed", args.seed), ("executor", args.executor),
-                     ("ray_address", args.address), ("workers", args.workers)):
+                     ("ray_address", args.address), ("workers", args.workers),
+                     ("shard_size", args.shard_size)):
         if val is not None:
             raw[key] = val
     p = cls.from_dict(raw)
@@ -107,8 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n", type=int, help="tasks to attempt (default: params.yaml data.n_tasks)")
     p.add_argument("--seed", type=int)
     p.add_argument("--executor", choices=["local", "ray"])
-    p.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
-    p.add_argument("--workers", type=int)
+    p.add_argument("--address", help="Ray head: auto, HOST:6379 or ray://HOST:10001; needs --executor ray")
+    p.add_argument("--workers", type=int, help="worker processes, or CPUs of the local Ray; ignored with --address")
+    p.add_argument("--shard-size", type=int, help="tasks per shard (default: params.yaml data.shard_size)")
     p.add_argument("--params", default="params.yaml")
     p.add_argument("--report", help="folder for the label histogram PNG and summary JSON")
     p.add_argument("--out", required=True)
