@@ -17,13 +17,13 @@ import numpy as np
 
 
 VARIANTS = {
-    "raw sample (model's duration)": dict(project=False, retime=False),
-    "projection only": dict(project=True, retime=False),
-    "time scaling only": dict(project=False, retime=True),
-    "projection + time scaling": dict(project=True, retime=True),
-    "projection + time scaling, no guidance": dict(project=True, retime=True, guidance_beta=0.0),
-    "+ torque guidance (beta 0.02)": dict(project=True, retime=True, torque_beta=0.02),
-    "+ torque guidance (beta 0.1)": dict(project=True, retime=True, torque_beta=0.1),
+    "raw sample (model's duration)": dict(project=False, retime=False, static_repair_steps=0),
+    "projection only": dict(project=True, retime=False, static_repair_steps=0),
+    "time scaling only": dict(project=False, retime=True, static_repair_steps=0),
+    "projection + time scaling": dict(project=True, retime=True, static_repair_steps=0),
+    "+ static-torque repair (default)": dict(project=True, retime=True),
+    "default, no collision guidance": dict(project=True, retime=True, guidance_beta=0.0),
+    "default + torque guidance in the loop": dict(project=True, retime=True, torque_beta=2.0),
 }
 
 

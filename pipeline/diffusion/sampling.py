@@ -42,6 +42,9 @@ class SamplerConfig:
     guidance_beta: float = 0.05  # collision-guidance step on normalized positions
     guidance_margin_m: float = 0.02
     torque_beta: float = 0.0  # torque-guidance step (0 = off): pushes samples inside the torque limits
+    torque_static_only: bool = True  # guide on the static (gravity + payload) torque only
+    static_repair_steps: int = 30  # gradient steps on the sampled path's static torque excess (0 = off)
+    static_repair_step_rad: float = 0.02  # largest joint change per repair step
     limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
     project: bool = True
     retime: bool = True
@@ -87,7 +90,7 @@ class DiffusionPlanner(Planner):
         self._scales = tuple(float(np.mean(0.5 * (hi[a:b] - lo[a:b]))) for a, b in ((0, 7), (7, 14), (14, 21)))
 
     def prepare(self) -> None:
-        torch.set_num_threads(2)
+        torch.set_num_threads(1)  # one intra-op thread: latency is per-op overhead, and it never oversubscribes
 
     # ------------------------------------------------------------------ sampling
     def _inpaint(self, x: torch.Tensor, start_n: torch.Tensor, goal_n: torch.Tensor) -> torch.Tensor:
@@ -141,17 +144,54 @@ class DiffusionPlanner(Planner):
         with torch.enable_grad():
             xn = x.clone().requires_grad_(True)
             raw = (xn + 1.0) * 0.5 * span + lo
-            dur = torch.exp(raw[..., 21].mean(dim=-1))
-            cost = torque_violation_cost(self._torch_dyn, raw[..., :7], raw[..., 7:14], raw[..., 14:21], dur,
-                                         payload_kg, limit_scale=0.95).sum()
+            q = raw[..., :7]
+            if self.cfg.torque_static_only:  # gravity + payload at rest: what no time scaling can fix
+                zero = torch.zeros_like(q)
+                cost = torque_violation_cost(self._torch_dyn, q, zero, zero, torch.ones(q.shape[0]), payload_kg,
+                                             limit_scale=0.95).sum()
+            else:
+                dur = torch.exp(raw[..., 21].mean(dim=-1))
+                cost = torque_violation_cost(self._torch_dyn, q, raw[..., 7:14], raw[..., 14:21], dur,
+                                             payload_kg, limit_scale=0.95).sum()
             (grad,) = torch.autograd.grad(cost, xn)
         return x - self.cfg.torque_beta * grad.clamp(-10.0, 10.0)
 
     # ------------------------------------------------------------------ to trajectories
+    def _repair_static(self, q: np.ndarray, payload_kg: float) -> np.ndarray:
+        """Move the interior of each sampled path (B, N, 7) down the gradient of its static torque
+        excess (gravity and payload at rest above 0.97 x the limits), a bounded step at a time, until
+        none is left: a path that cannot hold the payload at rest cannot be made valid by slowing down."""
+        from pipeline.core.torch_dynamics import TorchPayloadDynamics, torque_violation_cost
+
+        if self._torch_dyn is None:
+            self._torch_dyn = TorchPayloadDynamics(torch.float32)
+        qt = torch.tensor(q, dtype=torch.float32)
+        lo, hi = torch.tensor(Q_MIN, dtype=torch.float32), torch.tensor(Q_MAX, dtype=torch.float32)
+        ones = torch.ones(qt.shape[0])
+        for _ in range(self.cfg.static_repair_steps):
+            with torch.enable_grad():
+                var = qt.clone().requires_grad_(True)
+                zero = torch.zeros_like(var)
+                cost = torque_violation_cost(self._torch_dyn, var, zero, zero, ones, payload_kg, limit_scale=0.97)
+                if float(cost.detach().max()) == 0.0:
+                    break
+                (grad,) = torch.autograd.grad(cost.sum(), var)
+            grad[:, [0, -1]] = 0.0
+            scale = grad.abs().amax(dim=(1, 2), keepdim=True).clamp(min=1e-12)
+            qt = torch.maximum(torch.minimum(qt - self.cfg.static_repair_step_rad * grad / scale, hi), lo)
+        return qt.numpy().astype(np.float64)
+
     def to_trajectories(self, task: Task, raw: np.ndarray) -> list[Trajectory | None]:
         q, dq, ddq, log_t = raw[..., :7], raw[..., 7:14], raw[..., 14:21], raw[..., 21]
         if self.cfg.project:
             q, dq, ddq = project_profile(q, dq, ddq, task.start, task.goal, self._scales)
+        if self.cfg.static_repair_steps:
+            repaired = self._repair_static(q, task.payload_kg)
+            if not np.array_equal(repaired, q):  # derivatives of the repaired path, then project again
+                h = 1.0 / (self.n - 1)
+                dq = np.gradient(repaired, h, axis=1)
+                ddq = np.gradient(dq, h, axis=1)
+                q, dq, ddq = project_profile(repaired, dq, ddq, task.start, task.goal, self._scales)
         out = []
         for i in range(len(raw)):
             dur = float(np.exp(np.mean(log_t[i])))
