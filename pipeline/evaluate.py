@@ -8,7 +8,6 @@ per process) and returns SPEC section 5 rows; one Parquet table per method is wr
 from __future__ import annotations
 
 import json
-import math
 import multiprocessing as mp
 import time
 from dataclasses import asdict, dataclass, field
@@ -203,8 +202,6 @@ def workspace_tasks(p: EvalParams, path: Path) -> tuple[list[Task], dict]:
 # ------------------------------------------------------------------ the stage
 
 def evaluate(p: EvalParams) -> dict:
-    import pyarrow.parquet as pq
-
     from pipeline.planners import rows_table
     from pipeline.shards import write_table_atomic
 

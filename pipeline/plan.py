@@ -14,7 +14,7 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from pipeline.core.robot import NDOF, Q_MAX, Q_MIN
-from pipeline.core.scene import CollisionScene, densify
+from pipeline.core.scene import CollisionScene, arc_length_knots, densify
 from pipeline.core.tasks import Task
 
 _SEEDED: list[int] = []
@@ -114,13 +114,8 @@ def arc_length_spline(waypoints: np.ndarray):
     """Clamped cubic spline through waypoints, parameterized by normalized arc length; None if degenerate."""
     from scipy.interpolate import CubicSpline
 
-    seg = np.linalg.norm(np.diff(waypoints, axis=0), axis=1)
-    keep = np.concatenate([[True], seg > 1e-9])
-    waypoints, seg = waypoints[keep], seg[keep[1:]]
-    if len(waypoints) < 2:
-        return None
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    return CubicSpline(s / s[-1], waypoints, bc_type="clamped")
+    knots = arc_length_knots(waypoints)
+    return None if knots is None else CubicSpline(knots[1], knots[0], bc_type="clamped")
 
 
 def smooth_path(raw: np.ndarray, scene: CollisionScene, step: float, max_rounds: int = 6) -> np.ndarray:

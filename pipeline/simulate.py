@@ -58,7 +58,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from pipeline.core.robot import NDOF, TAU_MAX, TCP_FRAME, friction_torque, load_panda
+from pipeline.core.robot import NDOF, TAU_MAX, friction_torque, load_panda
 
 CONTROLLERS = ("computed-torque", "pd-ff")
 INTERPOLATIONS = ("cubic", "quintic", "constant-acceleration")

@@ -19,6 +19,7 @@ import toppra.constraint as constraint
 
 from pipeline.core.dynamics import PayloadDynamics
 from pipeline.core.retime import kinematic_stretch_factor, stretch
+from pipeline.core.scene import arc_length_knots
 from pipeline.core.robot import QD_MAX, QDD_MAX, TAU_MAX, friction_torque
 
 logging.getLogger("toppra").setLevel(logging.ERROR)  # failures are returned as None and counted
@@ -67,14 +68,10 @@ def time_path(waypoints: np.ndarray, payload_kg: float | None, dynamics: Payload
               config: TimingConfig = TimingConfig()) -> TimedTrajectory | None:
     """Time-optimal rest-to-rest trajectory along the waypoints, or None when TOPP-RA fails.
     `payload_kg=None` leaves out the torque constraint (velocity and acceleration only)."""
-    waypoints = np.asarray(waypoints, dtype=float)
-    seg = np.linalg.norm(np.diff(waypoints, axis=0), axis=1)
-    keep = np.concatenate([[True], seg > 1e-9])
-    waypoints, seg = waypoints[keep], seg[keep[1:]]
-    if len(waypoints) < 2:
+    knots = arc_length_knots(waypoints)
+    if knots is None:
         return None
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    s /= s[-1]
+    waypoints, s = knots
     path = ta.SplineInterpolator(s, waypoints, bc_type="clamped")
     grid = ta.interpolator.propose_gridpoints(path, max_err_threshold=config.grid_error,
                                              min_nb_points=config.gridpoints)

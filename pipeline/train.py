@@ -7,12 +7,11 @@ the training record; loss curves go to a CSV that DVC plots.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np

@@ -115,3 +115,16 @@ def densify(q: np.ndarray, max_step: float = MAX_INTERPOLATION_STEP) -> np.ndarr
         s = (np.arange(1, n + 1) / n)[:, None]
         pieces.append(q[i] + s * (q[i + 1] - q[i]))
     return np.vstack(pieces)
+
+
+def arc_length_knots(waypoints: np.ndarray):
+    """(waypoints without repeated points, normalized cumulative arc length in [0, 1]), or None when
+    fewer than two distinct points remain."""
+    waypoints = np.asarray(waypoints, dtype=float)
+    seg = np.linalg.norm(np.diff(waypoints, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-9])
+    waypoints, seg = waypoints[keep], seg[keep[1:]]
+    if len(waypoints) < 2:
+        return None
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    return waypoints, s / s[-1]

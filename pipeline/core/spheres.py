@@ -11,7 +11,6 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-import pinocchio as pin
 import torch
 
 from pipeline.core.robot import NDOF, Panda, load_panda

@@ -8,7 +8,7 @@ and bias) from it, or a bias only with `film=False` (additive conditioning).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import torch
 from torch import nn

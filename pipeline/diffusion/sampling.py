@@ -21,7 +21,7 @@ import torch
 from pipeline.core.dynamics import PayloadDynamics
 from pipeline.core.projection import project_profile
 from pipeline.core.retime import minimal_duration
-from pipeline.core.robot import NDOF, Q_MAX, Q_MIN
+from pipeline.core.robot import Q_MAX, Q_MIN
 from pipeline.core.spheres import TorchPanda, boxes_tensor, collision_cost
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator

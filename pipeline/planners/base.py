@@ -69,10 +69,12 @@ def run_task(planner: Planner, task: Task, validator: Validator) -> dict:
     }
 
 
-def endpoint_payload_failure(task: Task, dynamics) -> str:
+def endpoint_payload_failure(task: Task, dynamics, torque_scale: float = 1.0) -> str:
     """'' if start and goal can both hold the task's payload at rest, else why not: no trajectory
-    between them can be valid (SPEC 6.6 fails at the first or last sample), so planners stop at once."""
+    between them can be valid (SPEC 6.6 fails at the first or last sample), so planners stop at once.
+    A `torque_scale` < 1 also rejects endpoints inside a planner's own torque margin."""
     from pipeline.core.dynamics import max_supported_payload
+    from pipeline.core.robot import TAU_MAX
 
     ends = np.vstack([task.start, task.goal])
     zero = np.zeros_like(ends)
@@ -81,4 +83,15 @@ def endpoint_payload_failure(task: Task, dynamics) -> str:
     if cap < task.payload_kg:
         return (f"static torque at start/goal exceeds the limits at {task.payload_kg:g} kg "
                 f"(holds at most {max(cap, 0.0):.2f} kg at rest)")
+    if torque_scale < 1.0 and max_supported_payload(tau0, b, torque_scale * TAU_MAX) < task.payload_kg:
+        return (f"static torque at start/goal within {1 - torque_scale:.0%} of the limits at "
+                f"{task.payload_kg:g} kg (planner margin)")
     return ""
+
+
+def endpoint_failure(task: Task, scene, dynamics, torque_scale: float = 1.0) -> str:
+    """Start or goal in collision (exact scene), or unable to hold the payload: '' when neither."""
+    for label, q in (("start", task.start), ("goal", task.goal)):
+        if scene.in_collision(q):
+            return f"{label} in collision"
+    return endpoint_payload_failure(task, dynamics, torque_scale)

@@ -24,12 +24,12 @@ from dataclasses import dataclass
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig, Trajectory as RuckigTrajectory
 
-from pipeline.core.dynamics import PayloadDynamics, max_supported_payload, sample_and_midpoint_states
+from pipeline.core.dynamics import PayloadDynamics, sample_and_midpoint_states
 from pipeline.core.robot import NDOF, Q_MAX, Q_MIN, QD_MAX, QDD_MAX, TAU_MAX
 from pipeline.core.scene import CollisionScene, densify
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator
-from pipeline.planners.base import PlanOutcome, Planner, Trajectory
+from pipeline.planners.base import PlanOutcome, Planner, Trajectory, endpoint_failure
 
 _RUCKIG_OK = (Result.Working, Result.Finished)
 
@@ -174,18 +174,9 @@ class KinodynamicRrt(Planner):
                     "nodes": 1, "iterations": 0, "validations": 0}
 
         check_scene = CollisionScene(list(task.obstacles))
-        for label, q in (("start", start), ("goal", goal)):
-            if check_scene.in_collision(q):
-                return PlanOutcome(None, f"{label} in collision", counters)
-        ends = np.vstack([start, goal])
-        tau0, b = self.dynamics.affine_torque(ends, np.zeros_like(ends), np.zeros_like(ends))
-        static_cap = max_supported_payload(tau0, b)
-        if static_cap < payload:
-            return PlanOutcome(None, f"static torque at start/goal exceeds the limits at {payload:g} kg "
-                                     f"(holds at most {max(static_cap, 0.0):.2f} kg at rest)", counters)
-        if max_supported_payload(tau0, b, self.torque_scale * TAU_MAX) < payload:
-            return PlanOutcome(None, f"static torque at start/goal within {1 - self.torque_scale:.0%} of the "
-                                     f"limits at {payload:g} kg (planner margin)", counters)
+        failure = endpoint_failure(task, check_scene, self.dynamics, self.torque_scale)
+        if failure:
+            return PlanOutcome(None, failure, counters)
 
         scene = CollisionScene(list(task.obstacles), margin=self.clearance_m)
         if scene.in_collision(start) or scene.in_collision(goal):

@@ -48,13 +48,13 @@ import pinocchio as pin
 from scipy.interpolate import BSpline
 from scipy.optimize import minimize
 
-from pipeline.core.dynamics import PayloadDynamics, max_supported_payload
+from pipeline.core.dynamics import PayloadDynamics
 from pipeline.core.robot import (FRICTION_PHI1, FRICTION_PHI2, FRICTION_PHI3, NDOF, Q_MAX, Q_MIN, QD_MAX,
                                  QDD_MAX, TAU_MAX)
 from pipeline.core.scene import BASE_LINK_PREFIX, CollisionScene, densify
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator
-from pipeline.planners.base import PlanOutcome, Planner, Trajectory
+from pipeline.planners.base import PlanOutcome, Planner, Trajectory, endpoint_failure
 
 DEGREE = 5
 
@@ -441,21 +441,11 @@ class SlsqpPlanner(Planner):
     # ------------------------------------------------------------------ planning
     def plan(self, task: Task, deadline: float) -> PlanOutcome:
         start, goal = np.asarray(task.start, float), np.asarray(task.goal, float)
-        payload = float(task.payload_kg)
         info: dict = {"solves": 0, "iterations": 0, "skipped_durations": []}
         check_scene = CollisionScene(list(task.obstacles))
-        for label, q in (("start", start), ("goal", goal)):
-            if check_scene.in_collision(q):
-                return PlanOutcome(None, f"{label} in collision", info)
-        ends = np.vstack([start, goal])
-        tau0, b = self.dynamics.affine_torque(ends, np.zeros_like(ends), np.zeros_like(ends))
-        cap = max_supported_payload(tau0, b)
-        if cap < payload:
-            return PlanOutcome(None, f"static torque at start/goal exceeds the limits at {payload:g} kg "
-                                     f"(holds at most {max(cap, 0.0):.2f} kg at rest)", info)
-        if max_supported_payload(tau0, b, self.torque_scale * TAU_MAX) < payload:
-            return PlanOutcome(None, f"static torque at start/goal within {1 - self.torque_scale:.0%} of the "
-                                     f"limits at {payload:g} kg (planner margin)", info)
+        failure = endpoint_failure(task, check_scene, self.dynamics, self.torque_scale)
+        if failure:
+            return PlanOutcome(None, failure, info)
 
         plan_scene = CollisionScene(list(task.obstacles), margin=self.clearance_m)
         c0, guess = self._initial_guess(task, plan_scene)
