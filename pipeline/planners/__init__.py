@@ -74,6 +74,8 @@ def register_cli(sub) -> None:
     p.add_argument("--budget", type=float, default=10.0, help="time budget per task in seconds (default 10)")
     p.add_argument("--payload", type=float, help="override every task's payload_kg")
     p.add_argument("--candidates", type=int, help="diffusion: samples per batch (best-of-K)")
+    p.add_argument("--guidance-beta", type=float, help="diffusion: collision-guidance weight (default 0.05)")
+    p.add_argument("--steps", type=int, help="diffusion: denoising steps (default 5 DDIM, 25 DDPM)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", help="folder for an MCAP recording of the results")
     p.add_argument("--out", required=True)
@@ -97,8 +99,13 @@ def _cmd_plan(args) -> int:
     if args.payload is not None:
         tasks = [t.with_payload(args.payload) for t in tasks]
     seed_process(args.seed + 1)
+    sampler_kw = {k: v for k, v in (("guidance_beta", args.guidance_beta), ("steps", args.steps)) if v is not None}
+    if sampler_kw and not args.method.startswith("diffusion"):
+        raise ValueError(f"--guidance-beta and --steps apply to diffusion methods, not {args.method}")
+    if args.steps is not None and args.steps < 1:
+        raise ValueError(f"--steps must be >= 1, got {args.steps}")
     planner = make_planner(args.method, encoding=args.encoding, checkpoint=args.checkpoint, budget_s=args.budget,
-                           seed=args.seed, candidates=args.candidates)
+                           seed=args.seed, candidates=args.candidates, **sampler_kw)
     rows = plan_tasks(planner, tasks)
     write_table_atomic(args.out, rows_table(rows))
     if args.record:
