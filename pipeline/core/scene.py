@@ -6,6 +6,7 @@ Geometry is coal (through Pinocchio's GeometryModel); batches of configurations 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import coal
@@ -100,6 +101,13 @@ class CollisionScene:
         res = pin.computeCollisionsInParallel(self.num_threads, self._pool,
                                               np.ascontiguousarray(qs.T, dtype=float), True, False)
         return np.asarray(res, dtype=bool)
+
+
+@functools.lru_cache(maxsize=16)
+def cached_scene(obstacles: tuple[Box, ...], margin: float = 0.0) -> CollisionScene:
+    """The scene of a tuple of boxes, built once per process: planners and the validator check the
+    same task's scene many times (candidates, retries, the final verdict)."""
+    return CollisionScene(list(obstacles), margin=margin)
 
 
 def densify(q: np.ndarray, max_step: float = MAX_INTERPOLATION_STEP) -> np.ndarray:

@@ -12,7 +12,7 @@ import numpy as np
 
 from pipeline.core.dynamics import RELATIVE_SLACK, PayloadDynamics, max_supported_payload, sample_and_midpoint_states
 from pipeline.core.robot import NDOF, Q_MAX, Q_MIN, QD_MAX, QDD_MAX, TAU_MAX
-from pipeline.core.scene import CollisionScene, densify
+from pipeline.core.scene import CollisionScene, cached_scene, densify
 from pipeline.core.tasks import Task
 
 ENDPOINT_POSITION_TOL = 1e-3  # rad
@@ -114,7 +114,7 @@ class Validator:
                 return _fail(6, f"torque limit joint {j} at {name} ({r:.3f}x)", label)
 
         # 7. collisions at samples and interpolations <= 0.05 rad apart
-        scene = scene or CollisionScene(list(task.obstacles))
+        scene = scene or cached_scene(tuple(task.obstacles))
         dense = densify(q)
         hits = scene.in_collision_batch(dense)
         if np.any(hits):
