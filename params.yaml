@@ -59,6 +59,8 @@ evaluate:
 evaluate_full:
   out: reports/eval
   metrics: reports/metrics.json
+  cache: data/eval-cache/full
+  resume: true
   models: models
   training_data: data/train-12k
   seed: 2025

@@ -49,6 +49,8 @@ class EvalParams:
     workspace_methods: list = field(default_factory=lambda: ["diffusion-ddim/one-hot", "toppra-torque"])
     record_tasks: int = 5  # MCAP recording of the first tasks of every method
     training_data: str = "data/train-12k"
+    resume: bool = False  # reuse the per-method tables already in `out` / `cache` (same tasks and models!)
+    cache: str = "data/eval-cache/quick"  # trajectory tables of the sweep and the workspace (not committed)
 
     @classmethod
     def from_dict(cls, raw: dict) -> "EvalParams":
@@ -91,13 +93,55 @@ def _job(args) -> list[tuple[str, float, list[dict]]]:
     return [(spec, float(m), plan_tasks(planner, [t.with_payload(m) for t in tasks], progress=False)) for m in payloads]
 
 
-def _run_jobs(jobs, workers: int, desc: str) -> list[tuple[str, float, list[dict]]]:
+def _job_table(cache_dir: Path, spec: str) -> Path:
+    return cache_dir / f"{file_token(spec)}.parquet"
+
+
+def _read_rows(path: Path) -> list[dict]:
+    import pyarrow.parquet as pq
+
+    from pipeline.shards import read_matrix
+
+    table = pq.read_table(path)
+    rows = []
+    for i in range(table.num_rows):
+        row = {c: table.column(c)[i].as_py() for c in ("task_id", "method", "payload_kg", "success", "failure",
+                                                        "plan_time_s", "max_payload_kg")}
+        t = table.column("t")[i]
+        row["t"] = None if not t.is_valid else t.values.to_numpy()
+        for c in ("q", "qd", "qdd"):
+            row[c] = read_matrix(table.column(c), i)
+        row["info"] = json.loads(table.column("info")[i].as_py() or "{}")
+        rows.append(row)
+    return rows
+
+
+def _run_jobs(jobs, workers: int, desc: str, cache_dir: Path, resume: bool) -> list[tuple[str, float, list[dict]]]:
+    """Run the jobs; each job's rows are also written to cache_dir/<method>.parquet. With `resume`,
+    a job whose table already holds every requested payload is read back instead of re-run."""
     from tqdm import tqdm
 
+    from pipeline.planners import rows_table
+    from pipeline.shards import write_table_atomic
+
+    out, todo = [], []
+    for job in jobs:
+        path = _job_table(cache_dir, job[0])
+        if resume and path.exists():
+            rows = _read_rows(path)
+            by_payload = {}
+            for r in rows:
+                by_payload.setdefault(float(r["payload_kg"]), []).append(r)
+            if all(m in by_payload for m in job[1]):
+                out.extend((job[0], m, by_payload[m]) for m in job[1])
+                continue
+        todo.append(job)
+    if not todo:
+        return out
     ctx = mp.get_context("spawn")
-    out = []
-    with ctx.Pool(min(workers, len(jobs)), maxtasksperchild=1) as pool, tqdm(total=len(jobs), desc=desc, unit="method") as bar:
-        for res in pool.imap_unordered(_job, jobs):
+    with ctx.Pool(min(workers, len(todo)), maxtasksperchild=1) as pool, tqdm(total=len(todo), desc=desc, unit="method") as bar:
+        for res in pool.imap_unordered(_job, todo):
+            write_table_atomic(_job_table(cache_dir, res[0][0]), rows_table([r for _, _, rows in res for r in rows]))
             out.extend(res)
             bar.update()
             bar.set_postfix(last=res[0][0], success=" ".join(f"{m:g}kg:{sum(r['success'] for r in rows)}/{len(rows)}"
@@ -202,9 +246,6 @@ def workspace_tasks(p: EvalParams, path: Path) -> tuple[list[Task], dict]:
 # ------------------------------------------------------------------ the stage
 
 def evaluate(p: EvalParams) -> dict:
-    from pipeline.planners import rows_table
-    from pipeline.shards import write_table_atomic
-
     out = Path(p.out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -213,15 +254,13 @@ def evaluate(p: EvalParams) -> dict:
 
     # 1. benchmark: methods x payloads
     jobs = [(spec, [float(m) for m in p.payloads], str(tasks_path), asdict(p), i) for i, spec in enumerate(p.methods)]
-    results = _run_jobs(jobs, p.workers, "benchmark")
+    results = _run_jobs(jobs, p.workers, "benchmark", out, p.resume)
     by_method: dict[str, list[dict]] = {}
     metrics: dict[str, dict] = {}
     for spec, payload, rows in sorted(results, key=lambda r: (p.methods.index(r[0]), r[1])):
         by_method.setdefault(spec, []).extend(rows)
         metrics.setdefault(spec, {})[f"{payload:g}kg"] = summarize(rows)
     compare(metrics, p.reference)
-    for spec, rows in by_method.items():
-        write_table_atomic(out / f"{file_token(spec)}.parquet", rows_table(rows))
     if p.record_tasks:
         from pipeline.record import record_trajectories
 
@@ -237,7 +276,7 @@ def evaluate(p: EvalParams) -> dict:
     sweep_jobs = [(f"diffusion-ddim/{enc}", [float(m) for m in p.sweep_payloads], str(sweep_path), asdict(p), 10_000 + i)
                   for i, enc in enumerate(p.sweep_encodings)]
     sweep = {}
-    for spec, payload, rows in _run_jobs(sweep_jobs, p.workers, "encoding sweep"):
+    for spec, payload, rows in _run_jobs(sweep_jobs, p.workers, "encoding sweep", Path(p.cache) / "sweep", p.resume):
         sweep.setdefault(spec.split("/", 1)[1], {})[f"{payload:g}"] = summarize(rows)["success_rate"]
     sweep = {e: dict(sorted(v.items(), key=lambda kv: float(kv[0]))) for e, v in sweep.items()}
     data_support = training_label_support(p)
@@ -249,7 +288,7 @@ def evaluate(p: EvalParams) -> dict:
                for i, spec in enumerate(p.workspace_methods)]
     workspace = {"cells": caps, "methods": {}}
     n_cells = len(caps)
-    for spec, payload, rows in _run_jobs(ws_jobs, p.workers, "workspace"):
+    for spec, payload, rows in _run_jobs(ws_jobs, p.workers, "workspace", Path(p.cache) / "workspace", p.resume):
         workspace["methods"].setdefault(spec, {})[f"{payload:g}"] = [r["task_id"] for r in rows if r["success"]]
     workspace["static_bound"] = {f"{m:g}": [tid for tid, c in caps.items() if c["static_capacity_kg"] >= m]
                                  for m in p.workspace_payloads}

@@ -30,6 +30,7 @@ def evaluated(tmp_path_factory):
     train("one-hot", root / "ds", root / "models" / "one-hot.pt",
           TrainConfig(steps=30, batch_size=8, down_dims=(16, 32, 64), log_every=10, val_fraction=0.5), progress=False)
     p = EvalParams(out=str(root / "out"), metrics=str(root / "metrics.json"), models=str(root / "models"),
+                   cache=str(root / "cache"),
                    training_data=str(root / "ds"), n_tasks=2, payloads=[3.0, 40.0],
                    methods=["diffusion-ddim/one-hot", "toppra-torque"], budget_s=1.0, candidates=2, workers=2,
                    sweep_tasks=1, sweep_payloads=[0, 4], sweep_encodings=["one-hot"], workspace_spacing_m=0.4,
