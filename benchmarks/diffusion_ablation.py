@@ -17,10 +17,10 @@ import numpy as np
 
 
 VARIANTS = {
-    "raw sample (model's duration)": dict(project=False, retime=False, static_repair_steps=0),
-    "projection only": dict(project=True, retime=False, static_repair_steps=0),
-    "time scaling only": dict(project=False, retime=True, static_repair_steps=0),
-    "projection + time scaling": dict(project=True, retime=True, static_repair_steps=0),
+    "raw sample (model's duration)": dict(project=False, retime=False, repair_steps=0),
+    "projection only": dict(project=True, retime=False, repair_steps=0),
+    "time scaling only": dict(project=False, retime=True, repair_steps=0),
+    "projection + time scaling": dict(project=True, retime=True, repair_steps=0),
     "+ static-torque repair (default)": dict(project=True, retime=True),
     "default, no collision guidance": dict(project=True, retime=True, guidance_beta=0.0),
     "default + torque guidance in the loop": dict(project=True, retime=True, torque_beta=2.0),

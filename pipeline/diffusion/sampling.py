@@ -43,8 +43,8 @@ class SamplerConfig:
     guidance_margin_m: float = 0.02
     torque_beta: float = 0.0  # torque-guidance step (0 = off): pushes samples inside the torque limits
     torque_static_only: bool = True  # guide on the static (gravity + payload) torque only
-    static_repair_steps: int = 30  # gradient steps on the sampled path's static torque excess (0 = off)
-    static_repair_step_rad: float = 0.02  # largest joint change per repair step
+    repair_steps: int = 30  # gradient steps on the sampled path's static torque excess (0 = off)
+    repair_step_rad: float = 0.02  # largest joint change per repair step
     limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
     project: bool = True
     retime: bool = True
@@ -157,10 +157,12 @@ class DiffusionPlanner(Planner):
         return x - self.cfg.torque_beta * grad.clamp(-10.0, 10.0)
 
     # ------------------------------------------------------------------ to trajectories
-    def _repair_static(self, q: np.ndarray, payload_kg: float) -> np.ndarray:
+    def _repair(self, q: np.ndarray, task: Task) -> np.ndarray:
         """Move the interior of each sampled path (B, N, 7) down the gradient of its static torque
         excess (gravity and payload at rest above 0.97 x the limits), a bounded step at a time, until
-        none is left: a path that cannot hold the payload at rest cannot be made valid by slowing down."""
+        none is left: a path that cannot hold the payload at rest cannot be made valid by slowing down.
+        (The same with the sphere-model obstacle penetration added made results worse: 26/30 against
+        29/30 valid at 3 kg, by pushing paths into self-collision, which the spheres do not model.)"""
         from pipeline.core.torch_dynamics import TorchPayloadDynamics, torque_violation_cost
 
         if self._torch_dyn is None:
@@ -168,25 +170,25 @@ class DiffusionPlanner(Planner):
         qt = torch.tensor(q, dtype=torch.float32)
         lo, hi = torch.tensor(Q_MIN, dtype=torch.float32), torch.tensor(Q_MAX, dtype=torch.float32)
         ones = torch.ones(qt.shape[0])
-        for _ in range(self.cfg.static_repair_steps):
+        for _ in range(self.cfg.repair_steps):
             with torch.enable_grad():
                 var = qt.clone().requires_grad_(True)
                 zero = torch.zeros_like(var)
-                cost = torque_violation_cost(self._torch_dyn, var, zero, zero, ones, payload_kg, limit_scale=0.97)
+                cost = torque_violation_cost(self._torch_dyn, var, zero, zero, ones, task.payload_kg, limit_scale=0.97)
                 if float(cost.detach().max()) == 0.0:
                     break
                 (grad,) = torch.autograd.grad(cost.sum(), var)
             grad[:, [0, -1]] = 0.0
             scale = grad.abs().amax(dim=(1, 2), keepdim=True).clamp(min=1e-12)
-            qt = torch.maximum(torch.minimum(qt - self.cfg.static_repair_step_rad * grad / scale, hi), lo)
+            qt = torch.maximum(torch.minimum(qt - self.cfg.repair_step_rad * grad / scale, hi), lo)
         return qt.numpy().astype(np.float64)
 
     def to_trajectories(self, task: Task, raw: np.ndarray) -> list[Trajectory | None]:
         q, dq, ddq, log_t = raw[..., :7], raw[..., 7:14], raw[..., 14:21], raw[..., 21]
         if self.cfg.project:
             q, dq, ddq = project_profile(q, dq, ddq, task.start, task.goal, self._scales)
-        if self.cfg.static_repair_steps:
-            repaired = self._repair_static(q, task.payload_kg)
+        if self.cfg.repair_steps:
+            repaired = self._repair(q, task)
             if not np.array_equal(repaired, q):  # derivatives of the repaired path, then project again
                 h = 1.0 / (self.n - 1)
                 dq = np.gradient(repaired, h, axis=1)
