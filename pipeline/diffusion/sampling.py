@@ -162,7 +162,8 @@ class DiffusionPlanner(Planner):
         excess (gravity and payload at rest above 0.97 x the limits), a bounded step at a time, until
         none is left: a path that cannot hold the payload at rest cannot be made valid by slowing down.
         (The same with the sphere-model obstacle penetration added made results worse: 26/30 against
-        29/30 valid at 3 kg, by pushing paths into self-collision, which the spheres do not model.)"""
+        29/30 valid at 3 kg, by pushing paths into self-collision, which the spheres do not model; as
+        a second chance for colliding candidates only, it cost seconds and rescued none.)"""
         from pipeline.core.torch_dynamics import TorchPayloadDynamics, torque_violation_cost
 
         if self._torch_dyn is None:
@@ -185,27 +186,33 @@ class DiffusionPlanner(Planner):
 
     def to_trajectories(self, task: Task, raw: np.ndarray) -> list[Trajectory | None]:
         q, dq, ddq, log_t = raw[..., :7], raw[..., 7:14], raw[..., 14:21], raw[..., 21]
+        durations = np.exp(np.mean(log_t, axis=-1))
         if self.cfg.project:
             q, dq, ddq = project_profile(q, dq, ddq, task.start, task.goal, self._scales)
         if self.cfg.repair_steps:
-            repaired = self._repair(q, task)
-            if not np.array_equal(repaired, q):  # derivatives of the repaired path, then project again
-                h = 1.0 / (self.n - 1)
-                dq = np.gradient(repaired, h, axis=1)
-                ddq = np.gradient(dq, h, axis=1)
-                q, dq, ddq = project_profile(repaired, dq, ddq, task.start, task.goal, self._scales)
-        out = []
-        for i in range(len(raw)):
-            dur = float(np.exp(np.mean(log_t[i])))
-            if self.cfg.retime:
-                t_min = minimal_duration(q[i], dq[i], ddq[i], task.payload_kg, self.dynamics, self.cfg.limit_scale)
-                if not np.isfinite(t_min):
-                    out.append(None)
-                    continue
-                dur = max(dur, t_min)
-            t = np.linspace(0.0, dur, self.n)
-            out.append(Trajectory(t, q[i], dq[i] / dur, ddq[i] / dur**2))
-        return out
+            q, dq, ddq = self._repaired_profiles(task, q, dq, ddq)
+        return [self._timed(task, q[i], dq[i], ddq[i], durations[i]) for i in range(len(q))]
+
+    def _repaired_profiles(self, task: Task, q, dq, ddq):
+        repaired = self._repair(q, task)
+        if np.array_equal(repaired, q):
+            return q, dq, ddq
+        h = 1.0 / (self.n - 1)  # derivatives of the repaired paths, then project again
+        dq = np.gradient(repaired, h, axis=1)
+        ddq = np.gradient(dq, h, axis=1)
+        return project_profile(repaired, dq, ddq, task.start, task.goal, self._scales)
+
+    def _timed(self, task: Task, q, dq, ddq, duration: float) -> Trajectory | None:
+        """One profile in normalized time -> a trajectory: the model's duration unless the limits at
+        the target payload need longer (`retime`); None if even rest violates the torque limits."""
+        dur = float(duration)
+        if self.cfg.retime:
+            t_min = minimal_duration(q, dq, ddq, task.payload_kg, self.dynamics, self.cfg.limit_scale)
+            if not np.isfinite(t_min):
+                return None
+            dur = max(dur, t_min)
+        t = np.linspace(0.0, dur, self.n)
+        return Trajectory(t, q, dq / dur, ddq / dur**2)
 
     def plan(self, task: Task, deadline: float) -> PlanOutcome:
         tried, last = 0, "no sample"
