@@ -54,7 +54,10 @@ stages:
     deps:
       - datasets/panda-tabletop
       - pipeline/train.py
-      - pipeline/diffusion
+      - pipeline/diffusion/model.py
+      - pipeline/diffusion/data.py
+      - pipeline/diffusion/encodings.py
+      - pipeline/diffusion/checkpoint.py
     params:
       - train
     outs:
@@ -77,8 +80,7 @@ stages:
     params:
       - evaluate
     outs:
-      - reports/eval-quick:
-          cache: false
+      - reports/eval-quick
     metrics:
       - reports/metrics-quick.json:
           cache: false
