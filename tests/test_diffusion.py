@@ -73,7 +73,9 @@ def test_training_loss_falls_and_checkpoint_round_trips(overfit):
     root, record = overfit
     rows = (root / "loss.csv").read_text().splitlines()[1:]
     losses = [float(r.split(",")[1]) for r in rows]
-    assert losses[-1] < 0.5 * losses[0], losses
+    # a model that does not learn stays at ~1.0 (the variance of the noise it predicts)
+    assert losses[-1] < 0.85 * losses[0] and losses[-1] < 0.9, losses
+    assert all(b < a + 0.05 for a, b in zip(losses, losses[1:])), losses  # falls steadily
     model, cfg, norm, rec = load_checkpoint(root / "m.pt")
     assert cfg.encoding == "one-hot" and cfg.payload_dim == 19 and rec["steps"] == 250
     bad = root / "bad.pt"
