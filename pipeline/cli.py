@@ -22,19 +22,16 @@ def _cmd_tasks(args) -> int:
     return 0
 
 
-def _data_params(args):
-    from pipeline.datagen import DataParams
+def _data_section(args) -> dict:
     from pipeline.params import load_params, section
 
-    raw = dict(section(load_params(args.params), "data", args.params))
-    return DataParams, raw
+    return dict(section(load_params(args.params), "data", args.params))
 
 
 def _cmd_stage(args) -> int:
-    from pipeline.datagen import Layout, finalize_dataset, map_shards
+    from pipeline.datagen import DataParams, Layout, finalize_dataset, map_shards
 
-    cls, raw = _data_params(args)
-    p = cls.from_dict(raw)
+    p = DataParams.from_dict(_data_section(args))
     layout = Layout()
     map_shards(args.stage, p, list(range(p.n_shards)), layout)
     if args.stage == "label":
@@ -44,15 +41,15 @@ def _cmd_stage(args) -> int:
 
 
 def _cmd_datagen(args) -> int:
-    from pipeline.datagen import generate
+    from pipeline.datagen import DataParams, generate
 
-    cls, raw = _data_params(args)
+    raw = _data_section(args)
     for key, val in (("n_tasks", args.n), ("seed", args.seed), ("executor", args.executor),
                      ("ray_address", args.address), ("workers", args.workers),
                      ("shard_size", args.shard_size)):
         if val is not None:
             raw[key] = val
-    p = cls.from_dict(raw)
+    p = DataParams.from_dict(raw)
     m = generate(p, Path(args.out), Path(args.report) if args.report else None)
     print(f"{m['rows']} valid trajectories of {m['attempted']} attempted in {args.out}; rejects {m['rejects']}")
     return 0
