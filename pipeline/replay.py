@@ -422,3 +422,20 @@ def replay(mcap_path: str | os.PathLike, task_id: str | None = None, save: str |
     if server is None or block:
         rec.disconnect()  # closes the file sink (writes the .rrd footer)
     return result
+
+
+def register_cli(sub) -> None:
+    p = sub.add_parser("replay", help="replay a recorded trajectory in Rerun (robot, obstacles, torque overlays)")
+    p.add_argument("mcap", help="recording written by `plan --record` or the evaluate stage")
+    p.add_argument("--task", help="task id to show (default: the first recorded trajectory)")
+    p.add_argument("--method", help="method to show when a task was recorded for several")
+    p.add_argument("--save", help="write an .rrd file instead of opening a viewer")
+    p.add_argument("--web", action="store_true", help="serve the Rerun web viewer")
+    p.set_defaults(func=_cmd_replay)
+
+
+def _cmd_replay(args) -> int:
+    result = replay(args.mcap, task_id=args.task, save=args.save, web=args.web, method=args.method)
+    shown = {k: v for k, v in result.items() if isinstance(v, (str, int, float, bool))}
+    print(f"replayed {args.mcap}: {shown}")
+    return 0

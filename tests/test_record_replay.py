@@ -322,3 +322,18 @@ def test_rerun_mcap_convert(tmp_path, recorded):
     assert "/tf - data columns: [Transform3D:child_frame" in printed.stdout
     assert "/panda/visual_geometries/panda_link3/visual_0 - data columns: [Asset3D:blob" in printed.stdout
     assert "/t0001/diffusion_ddim_one_hot/torque_fraction - data columns: [Scalars:scalars]" in printed.stdout
+
+
+def test_replay_cli(tmp_path, recorded):
+    import subprocess
+    import sys
+
+    out = tmp_path / "cli.rrd"
+    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "replay", str(recorded["path"]), "--task", "t0002",
+                          "--save", str(out)], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert out.exists() and out.stat().st_size > 1000
+    bad = subprocess.run([sys.executable, "-m", "pipeline.cli", "replay", str(recorded["path"]), "--task", "nope",
+                          "--save", str(tmp_path / "x.rrd")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "nope" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "x.rrd").exists()
