@@ -1,7 +1,8 @@
-# Paper profile: 25,000 trajectories as in the paper. Use: cp profiles/paper.yaml params.yaml && dvc repro
+# Paper profile: 25,000 trajectories as in the paper, the shipped-model training and the 500-task
+# benchmark. Use: cp profiles/paper.yaml params.yaml && dvc repro  (hours on 2 cores)
 data:
   seed: 0
-  n_tasks: 26000         # about 25,000 valid trajectories
+  n_tasks: 26000         # tasks attempted (about 25,000 valid); each gives at most one trajectory
   shard_size: 250        # tasks per shard (one worker process per shard)
   samples: 64            # N samples per trajectory, uniform in time
   workers: 2
@@ -13,3 +14,66 @@ data:
   max_iterations: 20000  # RRTConnect iteration budget (deterministic, not wall-clock)
   simplify_iterations: 20
   gridpoints: 60
+
+# Quick training inside `dvc repro` (the models shipped in models/ come from train_ship, see README).
+train:
+  steps: 3000
+  batch_size: 128
+  lr: 0.0005
+  warmup_steps: 150
+  log_every: 100
+  down_dims: [32, 64, 128]
+
+# The shipped models (models/*.pt): `make models` = datagen 12,000 tasks (seed 1) + this config.
+train_ship:
+  steps: 3000
+  batch_size: 128
+  lr: 0.0005
+  warmup_steps: 150
+  log_every: 100
+  down_dims: [32, 64, 128]
+
+# Default profile of the evaluation (inside `make repro`): a reduced benchmark on the models trained above.
+evaluate:
+  out: reports/eval-quick
+  metrics: reports/metrics-quick.json
+  models: models/repro
+  training_data: datasets/panda-tabletop
+  seed: 2025
+  n_tasks: 500
+  payloads: [3.0, 6.0, 9.0]
+  methods: [diffusion-ddim/one-hot, diffusion-ddim/numeric, diffusion-ddim/less-than,
+            diffusion-ddim/supported-range/less-than, diffusion-ddim/supported-range/one-hot,
+            diffusion-ddpm/one-hot, plan-filter, toppra-torque, slsqp, kinodynamic-rrt]
+  budget_s: 2.0
+  candidates: 8
+  workers: 2
+  sweep_tasks: 50
+  sweep_payloads: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18]
+  workspace_spacing_m: 0.05
+  workspace_payloads: [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0]
+  record_tasks: 5
+
+# The committed results in reports/eval (quoted in README), on the shipped models:
+#   supernominal evaluate --section evaluate_full
+evaluate_full:
+  out: reports/eval
+  metrics: reports/metrics.json
+  cache: data/eval-cache/full
+  resume: true
+  models: models
+  training_data: data/train-12k
+  seed: 2025
+  n_tasks: 100
+  payloads: [3.0, 6.0, 9.0]
+  methods: [diffusion-ddim/one-hot, diffusion-ddim/numeric, diffusion-ddim/less-than,
+            diffusion-ddim/supported-range/less-than, diffusion-ddim/supported-range/one-hot,
+            diffusion-ddpm/one-hot, plan-filter, toppra-torque, slsqp, kinodynamic-rrt]
+  budget_s: 2.0
+  candidates: 8
+  workers: 2
+  sweep_tasks: 20
+  sweep_payloads: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18]
+  workspace_spacing_m: 0.05
+  workspace_payloads: [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0]
+  record_tasks: 5
