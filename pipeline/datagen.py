@@ -199,7 +199,7 @@ TIMED_SCHEMA = pa.schema([pa.field("task_id", pa.string()), pa.field("t", VECTOR
 
 def time_shard(p: DataParams, shard: int, tasks: list[Task], paths: pa.Table) -> pa.Table:
     from pipeline.core.dynamics import PayloadDynamics
-    from pipeline.task_sampler import static_capacity
+    from pipeline.core.dynamics import static_capacity
     from pipeline.timeparam import TimingConfig, time_path
 
     dyn = PayloadDynamics()
@@ -217,7 +217,7 @@ def time_shard(p: DataParams, shard: int, tasks: list[Task], paths: pa.Table) ->
         if wps is not None:
             t0 = time.perf_counter()
             task = by_id[tid]
-            cap = min(static_capacity(task.start, dyn), static_capacity(task.goal, dyn))
+            cap = static_capacity(np.vstack([task.start, task.goal]), dyn)
             cfg = TimingConfig(samples=p.samples, gridpoints=p.gridpoints, limit_scale=scale)
             traj = None
             for target in (u * max(cap, 0.0) * scale, 0.5 * u * max(cap, 0.0) * scale, 0.0):

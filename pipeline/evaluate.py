@@ -202,7 +202,8 @@ def best_goal_configuration(xy, height: float, rng: np.random.Generator, yaws: i
     from pipeline.core.dynamics import PayloadDynamics
     from pipeline.core.ik import solve_ik, top_down_pose
     from pipeline.core.scene import CollisionScene
-    from pipeline.task_sampler import TABLE, static_capacity
+    from pipeline.core.dynamics import static_capacity
+    from pipeline.task_sampler import TABLE
 
     dyn = PayloadDynamics()
     scene = CollisionScene([TABLE])

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.core.dynamics import PayloadDynamics, max_supported_payload
 from pipeline.core.ik import solve_ik, top_down_pose
 from pipeline.core.robot import load_panda
 from pipeline.core.scene import Box, CollisionScene
@@ -32,13 +31,6 @@ def sample_obstacles(rng: np.random.Generator, max_obstacles: int = 3) -> list[B
 
 def sample_pose_xyz(rng: np.random.Generator) -> np.ndarray:
     return np.array([rng.uniform(*POSE_X), rng.uniform(*POSE_Y), rng.uniform(*POSE_Z)])
-
-
-def static_capacity(q: np.ndarray, dynamics: PayloadDynamics) -> float:
-    """Largest payload the arm can hold at rest at q (gravity and friction at zero velocity)."""
-    z = np.zeros((1, 7))
-    tau0, b = dynamics.affine_torque(np.atleast_2d(q), z, z)
-    return max_supported_payload(tau0, b)
 
 
 def sample_task(task_id: str, rng: np.random.Generator, payload_kg: float = 0.0,

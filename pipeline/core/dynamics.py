@@ -68,6 +68,15 @@ def max_supported_payload(tau0: np.ndarray, b: np.ndarray, tau_max: np.ndarray =
     return float(np.min(upper))
 
 
+def static_capacity(q: np.ndarray, dynamics: PayloadDynamics, tau_max: np.ndarray = TAU_MAX) -> float:
+    """Largest payload the arm can hold at rest at every configuration of q ((7,) or (K, 7)): gravity
+    only, friction is zero at rest; -1 if one of them cannot even hold itself."""
+    q = np.atleast_2d(q)
+    zero = np.zeros_like(q)
+    tau0, b = dynamics.affine_torque(q, zero, zero)
+    return max_supported_payload(tau0, b, tau_max)
+
+
 def trajectory_max_payload(dynamics: PayloadDynamics, t, q, qd, qdd) -> float:
     """Exact maximum supported payload of a trajectory, over samples and interval midpoints."""
     states = sample_and_midpoint_states(np.asarray(t), np.asarray(q), np.asarray(qd), np.asarray(qdd))

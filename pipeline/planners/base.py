@@ -73,17 +73,15 @@ def endpoint_payload_failure(task: Task, dynamics, torque_scale: float = 1.0) ->
     """'' if start and goal can both hold the task's payload at rest, else why not: no trajectory
     between them can be valid (SPEC 6.6 fails at the first or last sample), so planners stop at once.
     A `torque_scale` < 1 also rejects endpoints inside a planner's own torque margin."""
-    from pipeline.core.dynamics import max_supported_payload
+    from pipeline.core.dynamics import static_capacity
     from pipeline.core.robot import TAU_MAX
 
     ends = np.vstack([task.start, task.goal])
-    zero = np.zeros_like(ends)
-    tau0, b = dynamics.affine_torque(ends, zero, zero)
-    cap = max_supported_payload(tau0, b)
+    cap = static_capacity(ends, dynamics)
     if cap < task.payload_kg:
         return (f"static torque at start/goal exceeds the limits at {task.payload_kg:g} kg "
                 f"(holds at most {max(cap, 0.0):.2f} kg at rest)")
-    if torque_scale < 1.0 and max_supported_payload(tau0, b, torque_scale * TAU_MAX) < task.payload_kg:
+    if torque_scale < 1.0 and static_capacity(ends, dynamics, torque_scale * TAU_MAX) < task.payload_kg:
         return (f"static torque at start/goal within {1 - torque_scale:.0%} of the limits at "
                 f"{task.payload_kg:g} kg (planner margin)")
     return ""
