@@ -623,3 +623,32 @@ def test_payload_at_label_with_overflowing_acceleration(validator):
     with np.errstate(over="ignore"):
         expect_fail(validator.check(task, t, q, qd, qdd), 5, "between samples")
         expect_fail(validator.check(task, t, q, qd, qdd, payload_kg="label"), 5, "between samples")
+
+
+# ----------------------------------------------------------------------------------------------
+# remembered verdicts
+
+
+def test_a_remembered_verdict_follows_the_bytes(validator, spec_tasks, monkeypatch):
+    """The same task and arrays are checked once; changing any array in place, the payload or the
+    obstacles is a new check."""
+    import collections
+
+    import pipeline.core.validity as validity
+
+    monkeypatch.setattr(validity, "_MEMO", collections.OrderedDict())  # nothing remembered from other tests
+    calls = []
+    real = Validator._check
+    monkeypatch.setattr(Validator, "_check", lambda self, *a: calls.append(1) or real(self, *a))
+    task = spec_tasks["h424242-0000"]
+    t, q, qd, qdd = valid_row()
+    expect_valid(validator.check(task, t, q, qd, qdd))
+    expect_valid(Validator().check(task, t, q, qd, qdd))  # another validator of the same robot
+    assert len(calls) == 1
+    qd[3] *= 50.0  # in place: the remembered verdict must not be reused
+    expect_fail(validator.check(task, t, q, qd, qdd), 3)
+    assert len(calls) == 2
+    qd[3] /= 50.0
+    validator.check(task.with_payload(task.payload_kg + 30.0), t, q, qd, qdd)
+    validator.check(with_obstacles(task, Box((9.0, 9.0, 9.0), (0.1, 0.1, 0.1))), t, q, qd, qdd)
+    assert len(calls) == 4

@@ -1,11 +1,17 @@
 """The one definition of a valid trajectory: SPEC section 6, conditions 1-7 in order.
 
-`check_trajectory` returns the first failed condition with a human-readable reason. Nothing else in
+`Validator.check` returns the first failed condition with a human-readable reason. Nothing else in
 the project decides success.
+
+Verdicts are remembered per process (the last `MEMO_SIZE`), keyed on the exact bytes of the task, the
+payload and the four arrays and on the robot model object: a planner that validated the trajectory it
+returns and the runner that checks it again compute the verdict once.
 """
 
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +25,8 @@ ENDPOINT_POSITION_TOL = 1e-3  # rad
 ENDPOINT_VELOCITY_TOL = 1e-2  # rad/s
 ENDPOINT_ACCELERATION_TOL = 0.1  # rad/s^2
 INTEGRATION_ABS_TOL = 1e-6  # rad
+MEMO_SIZE = 64
+_MEMO: OrderedDict = OrderedDict()
 
 
 @dataclass(frozen=True)
@@ -51,6 +59,19 @@ class Validator:
               scene: CollisionScene | None = None) -> Verdict:
         """Verdict at `payload_kg` (default: the task's payload; "label": the trajectory's own exact
         maximum supported payload, which fails condition 6 when even 0 kg does)."""
+        key = None if scene is not None else _memo_key(self.dynamics.panda, task, payload_kg, (t, q, qd, qdd))
+        hit = _MEMO.get(key) if key is not None else None
+        if hit is not None and hit[0] is self.dynamics.panda:
+            _MEMO.move_to_end(key)
+            return hit[1]
+        verdict = self._check(task, t, q, qd, qdd, payload_kg, scene)
+        if key is not None:
+            _MEMO[key] = (self.dynamics.panda, verdict)
+            if len(_MEMO) > MEMO_SIZE:
+                _MEMO.popitem(last=False)
+        return verdict
+
+    def _check(self, task: Task, t, q, qd, qdd, payload_kg, scene) -> Verdict:
         at_label = isinstance(payload_kg, str) and payload_kg == "label"
         m = task.payload_kg if payload_kg is None else (0.0 if at_label else float(payload_kg))
         try:
@@ -116,8 +137,22 @@ class Validator:
         # 7. collisions at samples and interpolations <= 0.05 rad apart
         scene = scene or cached_scene(tuple(task.obstacles))
         dense = densify(q)
-        hits = scene.in_collision_batch(dense)
-        if np.any(hits):
-            pair = scene.colliding_pair(dense[int(np.argmax(hits))])
+        hit = scene.first_collision(dense)
+        if hit >= 0:
+            pair = scene.colliding_pair(dense[hit])
             return _fail(7, f"collision {pair}", label)
         return Verdict(True, 0, "", label)
+
+
+def _memo_key(panda, task: Task, payload_kg, arrays) -> tuple | None:
+    """Identity of one check: the robot model object, the task's fields, the payload argument and the
+    arrays' dtype, shape and bytes (None for inputs that are not plain numeric arrays)."""
+    digest = hashlib.blake2b(digest_size=16)
+    for x in arrays:
+        if not isinstance(x, np.ndarray) or x.dtype.kind not in "fiu":
+            return None
+        digest.update(f"{x.dtype.str}{x.shape}".encode())
+        digest.update(np.ascontiguousarray(x).tobytes())
+    start, goal = np.asarray(task.start, dtype=float), np.asarray(task.goal, dtype=float)
+    return (id(panda), task.id, start.tobytes(), goal.tobytes(), float(task.payload_kg), tuple(task.obstacles),
+            repr(payload_kg), digest.digest())
