@@ -27,13 +27,14 @@ def kinematic_stretch_factor(t, qd, qdd, limit_scale: float = 1.0) -> float:
 
 
 def minimal_duration(q, dq, ddq, payload_kg: float, dynamics, limit_scale: float = 1.0,
-                     iterations: int = 40) -> float:
+                     grid: int = 8, rounds: int = 8) -> float:
     """Smallest duration T of a profile in normalized time (q(tau), q'(tau), q''(tau) on a uniform
     tau grid over [0, 1]) such that, with qd = q'/T and qdd = q''/T^2, velocities, accelerations and
     the SPEC section 2 torque (samples and interval midpoints) stay within limit_scale x limits.
 
     RNEA(q, v/T, a/T^2) = G(q) + (RNEA(q, v, a) - G(q)) / T^2, so torque is evaluated from two batched
-    RNEA calls for any T, plus friction at v/T; the torque bound is found by bisection on u = 1/T.
+    RNEA calls for any T, plus friction at v/T; the torque bound on u = 1/T is bracketed on a grid of
+    `grid` speeds per round, vectorized (8^8: 6e-8 of the bound), and the feasible end returned.
     Returns inf when even T -> inf (static torque) violates the limit."""
     from pipeline.core.dynamics import sample_and_midpoint_states
     from pipeline.core.robot import TAU_MAX, friction_torque
@@ -56,13 +57,16 @@ def minimal_duration(q, dq, ddq, payload_kg: float, dynamics, limit_scale: float
     u_a = np.sqrt(np.min(limit_scale * QDD_MAX / np.maximum(np.max(np.abs(np.vstack([ddq, accs])), axis=0), 1e-12)))
     hi = min(u_v, u_a)
 
-    def ok(u: float) -> bool:
-        return bool(np.all(np.abs(static + u * u * dyn + friction_torque(u * vs)) <= limit))
+    def feasible(u: np.ndarray) -> np.ndarray:  # (G,) speeds -> (G,) all torques within the limit
+        uu = u[:, None, None]
+        return np.all(np.abs(static + uu * uu * dyn + friction_torque(uu * vs)) <= limit, axis=(1, 2))
 
-    if ok(hi):
+    if feasible(np.array([hi]))[0]:
         return 1.0 / hi
     lo = 0.0
-    for _ in range(iterations):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    for _ in range(rounds):  # grid refinement: the bracket shrinks by `grid` per vectorized round
+        u = lo + (hi - lo) * np.arange(1, grid + 1) / grid
+        bad = np.flatnonzero(~feasible(u))
+        j = int(bad[0]) if len(bad) else grid - 1
+        lo, hi = (u[j - 1] if j > 0 else lo), u[j]
     return 1.0 / lo if lo > 0 else float("inf")
