@@ -168,3 +168,32 @@ def test_plan_cli_on_two_tasks(overfit, tmp_path):
                           "--encoding", "bogus", "--out", str(tmp_path / "x.parquet")], capture_output=True, text=True)
     assert bad.returncode == 2 and "bogus" in bad.stderr and "Traceback" not in bad.stderr
     assert not (tmp_path / "x.parquet").exists()
+
+
+def test_frozen_network_matches_the_module(overfit):
+    """The TorchScript trace that planning runs gives the module's own noise prediction."""
+    root, _ = overfit
+    planner = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig())
+    gen = torch.Generator().manual_seed(0)
+    cond_dim = planner.mcfg.global_cond_dim - planner.mcfg.step_embed_dim
+    for k in (1, 3):
+        x = torch.randn((k, planner.n, planner.mcfg.channels), generator=gen)
+        cond = torch.randn((k, cond_dim), generator=gen)
+        for ts in planner.scheduler.timesteps:
+            with torch.no_grad():
+                ref = planner.model(x, ts.expand(k), cond)
+                out = planner._net(k)(x, ts.expand(k), cond)
+            assert torch.allclose(out, ref, atol=1e-5), float((out - ref).abs().max())
+    assert planner._net(1) is not planner.model and SamplerConfig(jit=False).jit is False
+
+
+@pytest.mark.parametrize("steps", [1, 2, 5])
+def test_ddim_schedule_starts_from_pure_noise(overfit, steps):
+    """Few-step DDIM starts at the last training step (trailing spacing), where the model was trained
+    to see pure noise; a 1-step schedule is one real denoising step, not a pass at t = 0."""
+    root, _ = overfit
+    planner = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(steps=steps))
+    last = planner.mcfg.num_train_timesteps - 1
+    ts = planner.scheduler.timesteps.tolist()
+    assert len(ts) == steps and ts[0] == last and ts == sorted(ts, reverse=True)
+    assert planner.first_scheduler.timesteps.tolist() == [last]  # the first tries: one step from pure noise

@@ -21,7 +21,7 @@ import torch
 from pipeline.core.dynamics import PayloadDynamics
 from pipeline.core.projection import project_profile
 from pipeline.core.retime import minimal_duration
-from pipeline.core.robot import Q_MAX, Q_MIN
+from pipeline.core.robot import Q_MAX, Q_MIN, TAU_MAX
 from pipeline.core.spheres import TorchPanda, boxes_tensor, collision_cost
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator
@@ -35,11 +35,17 @@ DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models"
 @dataclass
 class SamplerConfig:
     scheduler: str = "ddim"  # ddim | ddpm
-    steps: int | None = None  # default 5 for DDIM, 25 for DDPM (the paper's)
+    steps: int | None = None  # steps of the best-of-K batches: default 5 for DDIM, 25 for DDPM (the paper's)
+    first_steps: int | None = None  # steps of the first single-sample tries: default 1 for DDIM (latency), DDPM as `steps`
+    timestep_spacing: str = "trailing"  # diffusers: "trailing" starts every schedule at the last (pure-noise)
+    # training step; "leading" starts 5 DDIM steps at t=80 and a 1-step schedule at t=0 (no denoising at all)
     candidates: int = 8  # K samples per batch (best-of-K)
-    batches: int = 2  # batches of K tried before giving up (within the time budget)
-    first_batch: int = 1  # a first, single-sample try: most tasks end here, at batch-1 latency (0 = skip)
+    batches: int = 8  # batches of K tried before giving up (within the time budget)
+    first_batch: int = 1  # size of the first tries: single samples, at batch-1 latency (0 = skip them)
+    first_tries: int = 2  # first tries before the batches: most tasks end here (the network's batch-1 pass
+    # takes 1.3 ms, batch 2 4.2 ms: two sequential singles are the cheapest best-of-2)
     guidance_beta: float = 0.05  # collision-guidance step on normalized positions
+    first_guidance: bool = False  # guide the first tries too (it changes no first-try outcome: 66/100 either way)
     guidance_margin_m: float = 0.02
     torque_beta: float = 0.0  # torque-guidance step (0 = off): pushes samples inside the torque limits
     torque_static_only: bool = True  # guide on the static (gravity + payload) torque only
@@ -47,12 +53,19 @@ class SamplerConfig:
     repair_step_rad: float = 0.02  # largest joint change per repair step
     limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
     project: bool = True
+    rederive: bool = True  # after the projection, derivatives from the projected positions, projected again
     retime: bool = True
     seed: int = 0
+    jit: bool = True  # run the network as a frozen TorchScript trace (one per batch size): 1.2 ms against 2.3 ms eager
+
 
     @property
     def n_steps(self) -> int:
         return self.steps or (5 if self.scheduler == "ddim" else 25)
+
+    @property
+    def n_first_steps(self) -> int:
+        return self.first_steps or (1 if self.scheduler == "ddim" else self.n_steps)
 
 
 class DiffusionPlanner(Planner):
@@ -71,14 +84,17 @@ class DiffusionPlanner(Planner):
         self.name = f"diffusion-{self.cfg.scheduler}/{encoding}"
         self.time_budget_s = time_budget_s
         kw = dict(num_train_timesteps=self.mcfg.num_train_timesteps, beta_schedule=self.mcfg.beta_schedule,
-                  prediction_type="epsilon", clip_sample=True)
-        self.scheduler = DDIMScheduler(**kw) if self.cfg.scheduler == "ddim" else DDPMScheduler(**kw)
+                  prediction_type="epsilon", clip_sample=True, timestep_spacing=self.cfg.timestep_spacing)
+        make = DDIMScheduler if self.cfg.scheduler == "ddim" else DDPMScheduler
+        self.scheduler, self.first_scheduler = make(**kw), make(**kw)  # batches; first tries (fewer steps)
         self.scheduler.set_timesteps(self.cfg.n_steps)
+        self.first_scheduler.set_timesteps(self.cfg.n_first_steps)
         self.dynamics = PayloadDynamics()
         self.validator = Validator(self.dynamics)
         self.torch_panda = TorchPanda(torch.float32)
         self._torch_dyn = None
         self.generator = torch.Generator().manual_seed(self.cfg.seed)
+        self._nets: dict[int, torch.nn.Module] = {}
         n = self.mcfg.horizon
         self.n = n
         lo, hi = self.norm.lo, self.norm.hi
@@ -91,6 +107,20 @@ class DiffusionPlanner(Planner):
 
     def prepare(self) -> None:
         torch.set_num_threads(1)  # one intra-op thread: latency is per-op overhead, and it never oversubscribes
+        for k in {self.cfg.first_batch, self.cfg.candidates} - {0}:
+            self._net(k)
+
+    def _net(self, k: int):
+        """The network for batches of k: the module itself, or its frozen TorchScript trace (built once
+        per batch size, outside any timed planning when `prepare` ran)."""
+        if not self.cfg.jit:
+            return self.model
+        if k not in self._nets:
+            example = (torch.zeros(k, self.n, self.mcfg.channels), torch.zeros(k, dtype=torch.long),
+                       torch.zeros(k, self.mcfg.global_cond_dim - self.mcfg.step_embed_dim))
+            with torch.no_grad():
+                self._nets[k] = torch.jit.freeze(torch.jit.trace(self.model.eval(), example, check_trace=False))
+        return self._nets[k]
 
     # ------------------------------------------------------------------ sampling
     def _inpaint(self, x: torch.Tensor, start_n: torch.Tensor, goal_n: torch.Tensor) -> torch.Tensor:
@@ -99,19 +129,21 @@ class DiffusionPlanner(Planner):
         x[:, :, :7] = torch.maximum(torch.minimum(x[:, :, :7], self._qhi_n), self._qlo_n)
         return x
 
-    @torch.no_grad()
-    def _denoise(self, task: Task, k: int) -> np.ndarray:
+    @torch.no_grad()  # not inference_mode: the guidance steps take gradients inside
+    def _denoise(self, task: Task, k: int, guide: bool = True, first: bool = False) -> np.ndarray:
         start_n = torch.tensor(self.norm.normalize_q(task.start), dtype=torch.float32)
         goal_n = torch.tensor(self.norm.normalize_q(task.goal), dtype=torch.float32)
         enc = torch.tensor(normalize(inference_encoding(self.encoding, task.payload_kg)), dtype=torch.float32)
         cond = enc if not self.mcfg.endpoint_cond else torch.cat([enc, start_n, goal_n])
-        cond = cond.expand(k, -1)
+        cond = cond.expand(k, -1).contiguous()  # a stride-0 batch costs the frozen network 0.3 ms a pass
         x = torch.randn((k, self.n, self.mcfg.channels), generator=self.generator)
         x = self._inpaint(x, start_n, goal_n)
-        boxes = boxes_tensor(list(task.obstacles)) if self.cfg.guidance_beta > 0 else None
-        for ts in self.scheduler.timesteps:
-            eps = self.model(x, ts, cond)
-            x = self.scheduler.step(eps, ts, x, generator=self.generator).prev_sample
+        boxes = boxes_tensor(list(task.obstacles)) if guide and self.cfg.guidance_beta > 0 else None
+        net = self._net(k)
+        scheduler = self.first_scheduler if first else self.scheduler
+        for ts in scheduler.timesteps:
+            eps = net(x, ts.expand(k), cond)
+            x = scheduler.step(eps, ts, x, generator=self.generator).prev_sample
             if boxes is not None:
                 x = self._guide(x, boxes)
             if self.cfg.torque_beta > 0:
@@ -189,18 +221,33 @@ class DiffusionPlanner(Planner):
         durations = np.exp(np.mean(log_t, axis=-1))
         if self.cfg.project:
             q, dq, ddq = project_profile(q, dq, ddq, task.start, task.goal, self._scales)
+            if self.cfg.rederive:
+                q, dq, ddq = self._rederived(task, q)
         if self.cfg.repair_steps:
             q, dq, ddq = self._repaired_profiles(task, q, dq, ddq)
         return [self._timed(task, q[i], dq[i], ddq[i], durations[i]) for i in range(len(q))]
 
     def _repaired_profiles(self, task: Task, q, dq, ddq):
-        repaired = self._repair(q, task)
-        if np.array_equal(repaired, q):
+        """Repair only the candidates whose static torque exceeds 0.97 x the limits somewhere (one
+        batched Pinocchio RNEA decides; most candidates at moderate payloads skip the torch work)."""
+        flat = q.reshape(-1, 7)
+        zero = np.zeros_like(flat)
+        g0, gb = self.dynamics.affine_torque(flat, zero, zero)
+        excess = np.abs(g0 + task.payload_kg * gb) > 0.97 * TAU_MAX
+        rows = np.flatnonzero(excess.reshape(q.shape[0], -1).any(axis=1))
+        if len(rows) == 0:
             return q, dq, ddq
-        h = 1.0 / (self.n - 1)  # derivatives of the repaired paths, then project again
-        dq = np.gradient(repaired, h, axis=1)
-        ddq = np.gradient(dq, h, axis=1)
-        return project_profile(repaired, dq, ddq, task.start, task.goal, self._scales)
+        q, dq, ddq = q.copy(), dq.copy(), ddq.copy()
+        q[rows], dq[rows], ddq[rows] = self._rederived(task, self._repair(q[rows], task))
+        return q, dq, ddq
+
+    def _rederived(self, task: Task, q):
+        """Velocities and accelerations of the paths q (B, N, 7) by central differences, projected
+        again: the projection then barely moves the positions, which keeps the network's path (and
+        its clearance) where the sampled velocity channels disagree with it."""
+        h = 1.0 / (self.n - 1)
+        dq = np.gradient(q, h, axis=1)
+        return project_profile(q, dq, np.gradient(dq, h, axis=1), task.start, task.goal, self._scales)
 
     def _timed(self, task: Task, q, dq, ddq, duration: float) -> Trajectory | None:
         """One profile in normalized time -> a trajectory: the model's duration unless the limits at
@@ -219,11 +266,14 @@ class DiffusionPlanner(Planner):
         static = endpoint_payload_failure(task, self.dynamics)
         if static:
             return PlanOutcome(None, static, {"candidates": 0})
-        sizes = ([self.cfg.first_batch] if self.cfg.first_batch else []) + [self.cfg.candidates] * self.cfg.batches
+        first = [self.cfg.first_batch] * (self.cfg.first_tries if self.cfg.first_batch else 0)
+        sizes = first + [self.cfg.candidates] * self.cfg.batches
         for batch, size in enumerate(sizes):
             if batch and time.perf_counter() >= deadline:
                 break
-            for traj in self.to_trajectories(task, self._denoise(task, size)):
+            is_first = batch < len(first)
+            guide = not is_first or self.cfg.first_guidance
+            for traj in self.to_trajectories(task, self._denoise(task, size, guide, first=is_first)):
                 tried += 1
                 if traj is None:
                     last = "static torque above the limit along the sampled path"
