@@ -3,9 +3,11 @@ time scaling and validation) beside toppra-torque, in the same run.
 
     python benchmarks/latency.py [--tasks reports/eval/tasks.json] [--n 50] [--payload 3] [--models models]
 
-Variants of the diffusion planner are the levers measured: the default (a single-sample first try,
-then best-of-8 batches), best-of-8 from the start, and no collision guidance. torch runs with one
-intra-op thread and under no_grad. Prints a JSON report (median / p90 / mean ms and success).
+Variants of the diffusion planner are the levers measured: the default (DDIM, trailing schedule, two
+single-sample unguided 1-step first tries through the frozen TorchScript network, then guided 5-step
+best-of-8 batches), more steps on the first tries, the eager network, guided first tries, one first
+try, and best-of-8 from the start. torch runs with one intra-op thread. Prints a JSON report (median / p90 / mean ms and success)
+and writes it to --out.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=50)
     ap.add_argument("--payload", type=float, default=3.0)
     ap.add_argument("--models", default="models")
+    ap.add_argument("--out", default=None, help="also write the JSON report here")
     args = ap.parse_args()
     import torch
 
@@ -48,19 +51,28 @@ def main() -> None:
     validator = Validator()
     ckpt = f"{args.models}/one-hot.pt"
     variants = {
-        "diffusion-ddim/one-hot (first try K=1, then K=8)": SamplerConfig(),
+        "diffusion-ddim/one-hot (default: first tries 1 step, batches 5)": SamplerConfig(),
+        "diffusion-ddim/one-hot (first tries 2 steps)": SamplerConfig(first_steps=2),
+        "diffusion-ddim/one-hot (first tries 5 steps)": SamplerConfig(first_steps=5),
+        "diffusion-ddim/one-hot (eager network)": SamplerConfig(jit=False),
+        "diffusion-ddim/one-hot (guided first tries)": SamplerConfig(first_guidance=True),
+        "diffusion-ddim/one-hot (one first try)": SamplerConfig(first_tries=1),
         "diffusion-ddim/one-hot (K=8 batches only)": SamplerConfig(first_batch=0),
-        "diffusion-ddim/one-hot (K=1 first, no guidance)": SamplerConfig(guidance_beta=0.0),
     }
     report = {"tasks": len(tasks), "payload_kg": args.payload, "torch_threads": 1}
     for name, cfg in variants.items():
         planner = DiffusionPlanner(ckpt, "one-hot", cfg)
-        planner.prepare = lambda: torch.set_num_threads(1)
         report[name] = measure(planner, tasks, validator)
         print(name, report[name], flush=True)
     report["toppra-torque"] = measure(ToppraTorque(time_budget_s=10.0), tasks, validator)
     print("toppra-torque", report["toppra-torque"], flush=True)
+    report["diffusion_over_toppra_median"] = round(
+        report[next(iter(variants))]["median_ms"] / report["toppra-torque"]["median_ms"], 3)
     print(json.dumps(report, indent=1))
+    if args.out:
+        from pathlib import Path
+
+        Path(args.out).write_text(json.dumps(report, indent=1) + "\n")
 
 
 if __name__ == "__main__":
