@@ -66,10 +66,21 @@ class CollisionScene:
             for rid in robot_ids:
                 geom.addCollisionPair(pin.CollisionPair(rid, oid))
         self.geometry_model = geom
-        self._data = model.createData()
-        self._geom_data = geom.createData()
+        self._datas = None  # (pin.Data, pin.GeometryData), made on first use (0.2 ms each)
         self._pool = None
+        self._bp_pool = None
         self._broadphase = None
+
+    @property
+    def _data(self):
+        if self._datas is None:
+            self._datas = (self.panda.model.createData(), self.geometry_model.createData())
+        return self._datas[0]
+
+    @property
+    def _geom_data(self):
+        self._data  # noqa: B018 - creates both
+        return self._datas[1]
 
     def in_collision(self, q: np.ndarray) -> bool:
         return bool(pin.computeCollisions(self.panda.model, self._data, self.geometry_model, self._geom_data,
@@ -96,17 +107,27 @@ class CollisionScene:
                 return objs[pair.first].name, objs[pair.second].name
         return None
 
+    def _broadphase_batch(self, qs: np.ndarray, stop_at_first: bool) -> np.ndarray:
+        """Flags per row of qs (B, 7) from one `computeCollisionsInParallel` call over a broadphase
+        pool (5.4 against 10.6 us per configuration for a Python loop over `in_collision_broadphase`)."""
+        qs = np.atleast_2d(np.asarray(qs, dtype=float))
+        if self._bp_pool is None:
+            self._bp_pool = pin.BroadPhaseManagerPool_DynamicAABBTreeCollisionManager(
+                self.panda.model, self.geometry_model, max(1, self.num_threads))
+        # one thread walks the batch in order, so stopping at the first hit still finds the earliest one
+        stop = stop_at_first and self.num_threads == 1
+        res = pin.computeCollisionsInParallel(max(1, self.num_threads), self._bp_pool, np.ascontiguousarray(qs.T),
+                                              True, stop)
+        return np.asarray(res, dtype=bool)
+
     def first_collision(self, qs: np.ndarray) -> int:
-        """Index of the first row of qs (B, 7) in collision, -1 when none is (broadphase, stops at
-        the first hit)."""
-        for i, q in enumerate(np.atleast_2d(np.asarray(qs, dtype=float))):
-            if self.in_collision_broadphase(q):
-                return i
-        return -1
+        """Index of the first row of qs (B, 7) in collision, -1 when none is (broadphase)."""
+        hits = self._broadphase_batch(qs, stop_at_first=True)
+        return int(np.argmax(hits)) if hits.any() else -1
 
     def in_collision_batch(self, qs: np.ndarray) -> np.ndarray:
         """Boolean collision flag for each row of qs (B, 7), broadphase."""
-        return np.array([self.in_collision_broadphase(q) for q in np.atleast_2d(np.asarray(qs, dtype=float))], dtype=bool)
+        return self._broadphase_batch(qs, stop_at_first=False)
 
     def in_collision_batch_exhaustive(self, qs: np.ndarray) -> np.ndarray:
         """Boolean flag per row of qs (B, 7) from every pair, in one `computeCollisionsInParallel` call
