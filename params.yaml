@@ -33,6 +33,17 @@ train_ship:
   log_every: 100
   down_dims: [32, 64, 128]
 
+# The scene-conditioned one-hot model (models/one-hot-scene.pt): train_ship plus the scene's boxes in the
+# conditioning (beyond the paper, whose model sees only the payload).
+train_ship_scene:
+  steps: 3000
+  batch_size: 128
+  lr: 0.0005
+  warmup_steps: 150
+  log_every: 100
+  down_dims: [32, 64, 128]
+  obstacle_cond: true
+
 # Default profile of the evaluation (inside `make repro`): a reduced benchmark on the models trained above.
 evaluate:
   out: reports/eval-quick

@@ -38,6 +38,7 @@ class TrainConfig:
     down_dims: tuple[int, ...] = (48, 96, 192)
     film: bool = True
     endpoint_cond: bool = True
+    obstacle_cond: bool = False  # condition on the scene's boxes as well (needs endpoint_cond)
     threads: int = 1  # one intra-op thread: oversubscribed OpenMP threads slow training by 10x or more here
 
     @classmethod
@@ -77,9 +78,12 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
     perm = rng.permutation(n)
     n_val = max(1, int(n * cfg.val_fraction))
     val_idx, train_idx = perm[:n_val], perm[n_val:]
-    full = TrajectoryDataset(arrays)
+    if cfg.obstacle_cond and not cfg.endpoint_cond:
+        raise ValueError("params train: obstacle_cond needs endpoint_cond")
+    full = TrajectoryDataset(arrays, obstacle_cond=cfg.obstacle_cond)
     model_cfg = DiffusionConfig(horizon=full.x.shape[1], channels=full.x.shape[2], encoding=encoding,
                                 payload_dim=cond_dim(encoding), endpoint_cond=cfg.endpoint_cond,
+                                obstacle_cond=cfg.obstacle_cond,
                                 down_dims=cfg.down_dims, film=cfg.film)
     model = ConditionalUnet1D(model_cfg)
     scheduler = DDPMScheduler(num_train_timesteps=model_cfg.num_train_timesteps, beta_schedule=model_cfg.beta_schedule,

@@ -197,3 +197,37 @@ def test_ddim_schedule_starts_from_pure_noise(overfit, steps):
     ts = planner.scheduler.timesteps.tolist()
     assert len(ts) == steps and ts[0] == last and ts == sorted(ts, reverse=True)
     assert planner.first_scheduler.timesteps.tolist() == [last]  # the first tries: one step from pure noise
+
+
+def test_scene_features_describe_the_boxes_not_the_table():
+    from pipeline.core.scene import Box
+    from pipeline.task_sampler import TABLE
+
+    box = Box((0.5, -0.2, 0.1), (0.05, 0.08, 0.1), (0.0, 0.0, float(np.sin(0.3)), float(np.cos(0.3))))  # yaw 0.6
+    feats = enc.scene_features([TABLE, box]).reshape(enc.SCENE_SLOTS, enc.BOX_FEATURES)
+    assert np.allclose(feats[0], [1, 0.5, -0.2, 0.1, 0.05, 0.08, 0.1, np.cos(1.2), np.sin(1.2)])
+    assert not feats[1:].any()  # empty slots
+    turned = Box(box.center, box.half_extents, (0.0, 0.0, float(np.sin(0.3 + np.pi / 2)), float(np.cos(0.3 + np.pi / 2))))
+    assert np.allclose(enc.scene_features([turned]), enc.scene_features([box]))  # 180 degrees: the same box
+    many = enc.scene_features([box] * (enc.SCENE_SLOTS + 2)).reshape(enc.SCENE_SLOTS, -1)
+    assert many[:, 0].all()  # extra boxes beyond the slots are dropped, not an error
+
+
+def test_scene_conditioned_model_trains_and_plans(overfit, tmp_path):
+    """obstacle_cond: the boxes of each training row reach the network, the checkpoint remembers it,
+    and planning feeds the task's boxes (a wrong conditioning width would fail the forward pass)."""
+    root, _ = overfit
+    arrays = load_arrays(root / "ds")
+    assert arrays["scene"].shape == (len(arrays["t"]), enc.SCENE_SLOTS * enc.BOX_FEATURES)
+    cfg = TrainConfig(steps=30, batch_size=8, warmup_steps=5, log_every=10, down_dims=(16, 32, 64),
+                      val_fraction=0.5, threads=2, obstacle_cond=True)
+    train("one-hot", root / "ds", tmp_path / "scene.pt", cfg, progress=False)
+    _, mcfg, _, _ = load_checkpoint(tmp_path / "scene.pt")
+    assert mcfg.obstacle_cond and mcfg.global_cond_dim == mcfg.step_embed_dim + 19 + 14 + 36
+    from pipeline.core.tasks import Task
+    from pipeline.task_sampler import TABLE
+
+    planner = DiffusionPlanner(tmp_path / "scene.pt", "one-hot", SamplerConfig(candidates=2, batches=1))
+    task = Task("x", arrays["start"][0], arrays["goal"][0], 1.0, [TABLE])
+    raw = planner._denoise(task, 2)
+    assert raw.shape == (2, planner.n, mcfg.channels) and np.all(np.isfinite(raw))

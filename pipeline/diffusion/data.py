@@ -17,7 +17,7 @@ import torch
 
 from pipeline.shards import verify_shard
 
-COLUMNS = ("t", "q", "qd", "qdd", "max_payload_kg", "start", "goal")
+COLUMNS = ("t", "q", "qd", "qdd", "max_payload_kg", "start", "goal", "obstacles")
 
 
 class DatasetError(ValueError):
@@ -62,7 +62,21 @@ def load_arrays(dataset_dir: str | Path, horizon: int | None = None, verify: boo
         "label": table.column("max_payload_kg").to_numpy(),
         "start": table.column("start").combine_chunks().values.to_numpy().reshape(len(table), 7),
         "goal": table.column("goal").combine_chunks().values.to_numpy().reshape(len(table), 7),
+        "scene": _scene_column(table.column("obstacles").to_pylist()),
     }
+
+
+def _scene_column(raw: list[str]) -> np.ndarray:
+    """Obstacles JSON per row -> (B, SCENE_SLOTS * BOX_FEATURES) scene features."""
+    from pipeline.core.scene import Box
+    from pipeline.diffusion.encodings import scene_features
+
+    feats = []
+    for doc in raw:
+        boxes = [Box(tuple(b["center"]), tuple(b["half_extents"]), tuple(b.get("quaternion_xyzw", (0, 0, 0, 1))))
+                 for b in json.loads(doc)]
+        feats.append(scene_features(boxes))
+    return np.array(feats)
 
 
 def to_channels(t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
@@ -105,14 +119,17 @@ class Normalizer:
 
 
 class TrajectoryDataset(torch.utils.data.Dataset):
-    """Normalized channels (float32), endpoints and labels; payload encodings are drawn per batch."""
+    """Normalized channels (float32), endpoints (and scene features) and labels; payload encodings are
+    drawn per batch."""
 
-    def __init__(self, arrays: dict, normalizer: Normalizer | None = None):
+    def __init__(self, arrays: dict, normalizer: Normalizer | None = None, obstacle_cond: bool = False):
         x = to_channels(arrays["t"], arrays["q"], arrays["qd"], arrays["qdd"])
         self.normalizer = normalizer or Normalizer.fit(x)
         self.x = torch.from_numpy(self.normalizer.normalize(x).astype(np.float32))
         ends = np.concatenate([self.normalizer.normalize_q(arrays["start"]),
                                self.normalizer.normalize_q(arrays["goal"])], axis=-1)
+        if obstacle_cond:  # the scene's boxes follow start and goal in the conditioning
+            ends = np.concatenate([ends, arrays["scene"]], axis=-1)
         self.ends = torch.from_numpy(ends.astype(np.float32))
         self.label = torch.from_numpy(arrays["label"].astype(np.float32))
 

@@ -75,3 +75,27 @@ def inference_encoding(name: str, payload_kg) -> np.ndarray:
 
 def normalize(raw: np.ndarray) -> np.ndarray:
     return 2.0 * raw - 1.0
+
+
+# ------------------------------------------------------------------ scene (obstacle) conditioning
+
+SCENE_SLOTS = 4  # boxes besides the table encoded in the conditioning (the task family has at most 3)
+BOX_FEATURES = 9  # present, center xyz, half extents xyz, cos 2yaw, sin 2yaw
+
+
+def scene_features(boxes, table=None) -> np.ndarray:
+    """(SCENE_SLOTS * BOX_FEATURES,) description of the obstacles other than the table, in file order;
+    empty slots are zero, boxes beyond the slots are left to guidance and validation. Yaw from the
+    quaternion's z rotation, doubled (a box turned by 180 degrees is the same box)."""
+    if table is None:
+        from pipeline.task_sampler import TABLE as table
+    out = np.zeros((SCENE_SLOTS, BOX_FEATURES))
+    slot = 0
+    for box in boxes:
+        if box == table or slot == SCENE_SLOTS:
+            continue
+        x, y, z, w = box.quaternion_xyzw
+        yaw = 2.0 * np.arctan2(z, w)
+        out[slot] = [1.0, *box.center, *box.half_extents, np.cos(2 * yaw), np.sin(2 * yaw)]
+        slot += 1
+    return out.ravel()

@@ -1,7 +1,7 @@
 """Chi et al. (2023) style conditional 1D temporal U-Net with FiLM global conditioning.
 
-Global conditioning = [diffusion-step embedding, payload encoding, start, goal] (the paper uses the
-first two; start and goal are also inpainted). Each residual block applies FiLM (per-channel scale
+Global conditioning = [diffusion-step embedding, payload encoding, start, goal, (boxes)] (the paper
+uses the first two; start and goal are also inpainted; the boxes with `obstacle_cond`). Each residual block applies FiLM (per-channel scale
 and bias) from it, or a bias only with `film=False` (additive conditioning).
 """
 
@@ -21,6 +21,7 @@ class DiffusionConfig:
     encoding: str = "one-hot"
     payload_dim: int = 19
     endpoint_cond: bool = True  # start and goal in the global conditioning
+    obstacle_cond: bool = False  # the boxes of the scene too (encodings.scene_features), after start and goal
     down_dims: tuple[int, ...] = (64, 128, 256)
     kernel_size: int = 5
     n_groups: int = 8
@@ -42,7 +43,10 @@ class DiffusionConfig:
 
     @property
     def global_cond_dim(self) -> int:
-        return self.step_embed_dim + self.payload_dim + (14 if self.endpoint_cond else 0)
+        from pipeline.diffusion.encodings import BOX_FEATURES, SCENE_SLOTS
+
+        return (self.step_embed_dim + self.payload_dim + (14 if self.endpoint_cond else 0)
+                + (SCENE_SLOTS * BOX_FEATURES if self.obstacle_cond else 0))
 
 
 class SinusoidalPosEmb(nn.Module):

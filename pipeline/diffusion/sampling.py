@@ -26,7 +26,7 @@ from pipeline.core.spheres import TorchPanda, boxes_tensor, collision_cost
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator
 from pipeline.diffusion.checkpoint import load_checkpoint
-from pipeline.diffusion.encodings import base_encoding, inference_encoding, normalize
+from pipeline.diffusion.encodings import base_encoding, inference_encoding, normalize, scene_features
 from pipeline.planners.base import PlanOutcome, Planner, Trajectory, endpoint_payload_failure
 
 DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models"
@@ -135,6 +135,8 @@ class DiffusionPlanner(Planner):
         goal_n = torch.tensor(self.norm.normalize_q(task.goal), dtype=torch.float32)
         enc = torch.tensor(normalize(inference_encoding(self.encoding, task.payload_kg)), dtype=torch.float32)
         cond = enc if not self.mcfg.endpoint_cond else torch.cat([enc, start_n, goal_n])
+        if self.mcfg.obstacle_cond:
+            cond = torch.cat([cond, torch.tensor(scene_features(task.obstacles), dtype=torch.float32)])
         cond = cond.expand(k, -1).contiguous()  # a stride-0 batch costs the frozen network 0.3 ms a pass
         x = torch.randn((k, self.n, self.mcfg.channels), generator=self.generator)
         x = self._inpaint(x, start_n, goal_n)
