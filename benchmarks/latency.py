@@ -1,9 +1,10 @@
 """Planning latency, batch 1, on this CPU: diffusion-ddim (sampling, inpainting, guidance, projection,
 time scaling and validation) beside toppra-torque, in the same run.
 
-    python benchmarks/latency.py [--tasks reports/eval/tasks.json] [--n 50] [--payload 3] [--models models]
+    python benchmarks/latency.py [--tasks reports/eval/tasks.json] [--n 50] [--payload 3 6 9]
+                                 [--checkpoint models/one-hot.pt] [--budget 2] [--levers] [--out FILE]
 
-Variants of the diffusion planner are the levers measured: the default (DDIM, trailing schedule, two
+With --levers, variants of the diffusion planner measure the levers: the default (DDIM, trailing schedule, two
 single-sample unguided 1-step first tries through the frozen TorchScript network, then guided 5-step
 best-of-8 batches), more steps on the first tries, the eager network, guided first tries, one first
 try, and best-of-8 from the start. torch runs with one intra-op thread. Prints a JSON report (median / p90 / mean ms and success)
@@ -33,8 +34,10 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--tasks", default="reports/eval/tasks.json")
     ap.add_argument("--n", type=int, default=50)
-    ap.add_argument("--payload", type=float, default=3.0)
-    ap.add_argument("--models", default="models")
+    ap.add_argument("--payload", type=float, nargs="+", default=[3.0])
+    ap.add_argument("--checkpoint", default="models/one-hot.pt")
+    ap.add_argument("--budget", type=float, default=2.0, help="seconds per task, every method (the evaluation's)")
+    ap.add_argument("--levers", action="store_true", help="also the variants of the diffusion planner")
     ap.add_argument("--out", default=None, help="also write the JSON report here")
     args = ap.parse_args()
     import torch
@@ -47,27 +50,30 @@ def main() -> None:
 
     torch.set_num_threads(1)
     seed_process(5)
-    tasks = [t.with_payload(args.payload) for t in load_tasks(args.tasks)[: args.n]]
     validator = Validator()
-    ckpt = f"{args.models}/one-hot.pt"
-    variants = {
-        "diffusion-ddim/one-hot (default: first tries 1 step, batches 5)": SamplerConfig(),
-        "diffusion-ddim/one-hot (first tries 2 steps)": SamplerConfig(first_steps=2),
-        "diffusion-ddim/one-hot (first tries 5 steps)": SamplerConfig(first_steps=5),
-        "diffusion-ddim/one-hot (eager network)": SamplerConfig(jit=False),
-        "diffusion-ddim/one-hot (guided first tries)": SamplerConfig(first_guidance=True),
-        "diffusion-ddim/one-hot (one first try)": SamplerConfig(first_tries=1),
-        "diffusion-ddim/one-hot (K=8 batches only)": SamplerConfig(first_batch=0),
-    }
-    report = {"tasks": len(tasks), "payload_kg": args.payload, "torch_threads": 1}
-    for name, cfg in variants.items():
-        planner = DiffusionPlanner(ckpt, "one-hot", cfg)
-        report[name] = measure(planner, tasks, validator)
-        print(name, report[name], flush=True)
-    report["toppra-torque"] = measure(ToppraTorque(time_budget_s=10.0), tasks, validator)
-    print("toppra-torque", report["toppra-torque"], flush=True)
-    report["diffusion_over_toppra_median"] = round(
-        report[next(iter(variants))]["median_ms"] / report["toppra-torque"]["median_ms"], 3)
+    default = "diffusion-ddim/one-hot (default: 2 first tries of 1 step, then 5-step batches of 8)"
+    variants = {default: SamplerConfig()}
+    if args.levers:
+        variants.update({
+            "first tries of 2 steps": SamplerConfig(first_steps=2),
+            "first tries of 5 steps": SamplerConfig(first_steps=5),
+            "eager network (no TorchScript)": SamplerConfig(jit=False),
+            "guided first tries": SamplerConfig(first_guidance=True),
+            "one first try": SamplerConfig(first_tries=1),
+            "K=8 batches only": SamplerConfig(first_batch=0),
+        })
+    report = {"tasks_file": args.tasks, "tasks": args.n, "checkpoint": args.checkpoint, "budget_s": args.budget,
+              "torch_threads": 1, "payloads": {}}
+    for payload in args.payload:
+        tasks = [t.with_payload(payload) for t in load_tasks(args.tasks)[: args.n]]
+        res = {}
+        for name, cfg in variants.items():
+            res[name] = measure(DiffusionPlanner(args.checkpoint, "one-hot", cfg, args.budget), tasks, validator)
+            print(f"{payload:g} kg", name, res[name], flush=True)
+        res["toppra-torque"] = measure(ToppraTorque(time_budget_s=args.budget), tasks, validator)
+        print(f"{payload:g} kg toppra-torque", res["toppra-torque"], flush=True)
+        res["diffusion_over_toppra_median"] = round(res[default]["median_ms"] / res["toppra-torque"]["median_ms"], 3)
+        report["payloads"][f"{payload:g}"] = res
     print(json.dumps(report, indent=1))
     if args.out:
         from pathlib import Path
