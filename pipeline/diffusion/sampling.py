@@ -198,25 +198,37 @@ class DiffusionPlanner(Planner):
         (The same with the sphere-model obstacle penetration added made results worse: 26/30 against
         29/30 valid at 3 kg, by pushing paths into self-collision, which the spheres do not model; as
         a second chance for colliding candidates only, it cost seconds and rescued none.)"""
-        from pipeline.core.torch_dynamics import TorchPayloadDynamics, torque_violation_cost
+        import pinocchio as pin
 
-        if self._torch_dyn is None:
-            self._torch_dyn = TorchPayloadDynamics(torch.float32)
-        qt = torch.tensor(q, dtype=torch.float32)
-        lo, hi = torch.tensor(Q_MIN, dtype=torch.float32), torch.tensor(Q_MAX, dtype=torch.float32)
-        ones = torch.ones(qt.shape[0])
+        panda = self.dynamics.panda
+        if not hasattr(self, "_gravity_data"):
+            self._gravity_data = (panda.model.createData(), panda.model_unit_payload.createData())
+        d_arm, d_unit = self._gravity_data
+        m = float(task.payload_kg)
+        limit = 0.97 * TAU_MAX
+        q = np.array(q, dtype=float)
+        b, n, _ = q.shape
         for _ in range(self.cfg.repair_steps):
-            with torch.enable_grad():
-                var = qt.clone().requires_grad_(True)
-                zero = torch.zeros_like(var)
-                cost = torque_violation_cost(self._torch_dyn, var, zero, zero, ones, task.payload_kg, limit_scale=0.97)
-                if float(cost.detach().max()) == 0.0:
-                    break
-                (grad,) = torch.autograd.grad(cost.sum(), var)
-            grad[:, [0, -1]] = 0.0
-            scale = grad.abs().amax(dim=(1, 2), keepdim=True).clamp(min=1e-12)
-            qt = torch.maximum(torch.minimum(qt - self.cfg.repair_step_rad * grad / scale, hi), lo)
-        return qt.numpy().astype(np.float64)
+            flat = q.reshape(-1, 7)
+            zero = np.zeros_like(flat)
+            g0, gb = self.dynamics.affine_torque(flat, zero, zero)
+            tau = g0 + m * gb
+            excess = np.maximum(np.abs(tau) - limit, 0.0)
+            excess.reshape(b, n, 7)[:, [0, -1]] = 0.0  # the endpoints stay where the task puts them
+            rows = np.flatnonzero(excess.any(axis=1))
+            if len(rows) == 0:
+                break
+            # d/dq of sum_j (excess_j / tau_max_j)^2 with Pinocchio's analytic gravity derivatives
+            grad = np.zeros_like(flat)
+            weight = 2.0 * excess * np.sign(tau) / TAU_MAX**2
+            for r in rows:
+                j_arm = np.array(pin.computeGeneralizedGravityDerivatives(panda.model, d_arm, flat[r]))
+                j_unit = np.array(pin.computeGeneralizedGravityDerivatives(panda.model_unit_payload, d_unit, flat[r]))
+                grad[r] = weight[r] @ ((1.0 - m) * j_arm + m * j_unit)
+            grad = grad.reshape(b, n, 7)
+            scale = np.maximum(np.abs(grad).max(axis=(1, 2), keepdims=True), 1e-12)
+            q = np.clip(q - self.cfg.repair_step_rad * grad / scale, Q_MIN, Q_MAX)
+        return q
 
     def to_trajectories(self, task: Task, raw: np.ndarray) -> list[Trajectory | None]:
         q, dq, ddq, log_t = raw[..., :7], raw[..., 7:14], raw[..., 14:21], raw[..., 21]
@@ -230,13 +242,13 @@ class DiffusionPlanner(Planner):
         return [self._timed(task, q[i], dq[i], ddq[i], durations[i]) for i in range(len(q))]
 
     def _repaired_profiles(self, task: Task, q, dq, ddq):
-        """Repair only the candidates whose static torque exceeds 0.97 x the limits somewhere (one
-        batched Pinocchio RNEA decides; most candidates at moderate payloads skip the torch work)."""
+        """Repair only the candidates whose static torque exceeds 0.97 x the limits somewhere inside
+        (one batched Pinocchio RNEA decides; most candidates at moderate payloads skip the repair)."""
         flat = q.reshape(-1, 7)
         zero = np.zeros_like(flat)
         g0, gb = self.dynamics.affine_torque(flat, zero, zero)
-        excess = np.abs(g0 + task.payload_kg * gb) > 0.97 * TAU_MAX
-        rows = np.flatnonzero(excess.reshape(q.shape[0], -1).any(axis=1))
+        excess = (np.abs(g0 + task.payload_kg * gb) > 0.97 * TAU_MAX).reshape(q.shape)[:, 1:-1]  # interior
+        rows = np.flatnonzero(excess.any(axis=(1, 2)))
         if len(rows) == 0:
             return q, dq, ddq
         q, dq, ddq = q.copy(), dq.copy(), ddq.copy()
