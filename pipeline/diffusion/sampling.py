@@ -118,8 +118,17 @@ class DiffusionPlanner(Planner):
         if k not in self._nets:
             example = (torch.zeros(k, self.n, self.mcfg.channels), torch.zeros(k, dtype=torch.long),
                        torch.zeros(k, self.mcfg.global_cond_dim - self.mcfg.step_embed_dim))
-            with torch.no_grad():
-                self._nets[k] = torch.jit.freeze(torch.jit.trace(self.model.eval(), example, check_trace=False))
+            import warnings
+
+            # TorchScript is deprecated in favour of torch.compile, whose first call compiles C++ for tens
+            # of seconds: too slow for a command that plans one task. If tracing ever fails, run eager.
+            try:
+                with torch.no_grad(), warnings.catch_warnings():
+                    warnings.simplefilter("ignore", DeprecationWarning)
+                    self._nets[k] = torch.jit.freeze(torch.jit.trace(self.model.eval(), example, check_trace=False))
+            except Exception as exc:  # noqa: BLE001 - any tracing failure leaves the exact eager module
+                warnings.warn(f"TorchScript tracing failed ({type(exc).__name__}: {exc}); running the network eager")
+                self._nets[k] = self.model
         return self._nets[k]
 
     # ------------------------------------------------------------------ sampling
