@@ -82,7 +82,7 @@ evaluate_full:
             diffusion-ddpm/one-hot, plan-filter, toppra-torque, slsqp, kinodynamic-rrt]
   budget_s: 2.0
   candidates: 8
-  workers: 2
+  workers: 1           # one planning job at a time: planning times comparable across methods
   sweep_tasks: 20
   sweep_payloads: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18]
   workspace_spacing_m: 0.05
