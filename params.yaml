@@ -88,3 +88,30 @@ evaluate_full:
   workspace_spacing_m: 0.05
   workspace_payloads: [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0]
   record_tasks: 5
+
+# The 500-task benchmark (the paper's size) on the shipped models, success rates only: two jobs at a
+# time (planning times there are not comparable across methods), tables outside git.
+#   supernominal evaluate --section evaluate_500   (about 30 min here)
+evaluate_500:
+  out: data/eval-500
+  metrics: data/eval-500/headline.json
+  cache: data/eval-cache/500
+  resume: true
+  models: models
+  training_data: data/train-12k
+  seed: 2025
+  n_tasks: 500
+  payloads: [3.0, 6.0, 9.0]
+  methods: [diffusion-ddim/one-hot, diffusion-ddim/numeric, diffusion-ddim/less-than,
+            diffusion-ddim/supported-range/less-than, diffusion-ddim/supported-range/one-hot,
+            diffusion-ddpm/one-hot, plan-filter, toppra-torque, slsqp, kinodynamic-rrt]
+  budget_s: 2.0
+  candidates: 8
+  workers: 2
+  sweep_tasks: 1
+  sweep_payloads: [3]
+  sweep_encodings: [one-hot]
+  workspace_spacing_m: 0.3
+  workspace_payloads: [9.0]
+  workspace_methods: [diffusion-ddim/one-hot]
+  record_tasks: 0
