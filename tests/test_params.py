@@ -20,6 +20,9 @@ def test_profiles_parse(path):
     TrainConfig.from_dict(p["train_ship"])
     for section in ("evaluate", "evaluate_full"):
         EvalParams.from_dict(p[section])
+    if path == "params.yaml":  # the extra sections of the default file
+        EvalParams.from_dict(p["evaluate_500"])
+        assert TrainConfig.from_dict(p["train_ship_scene"]).obstacle_cond
 
 
 def test_paper_profile_is_paper_scale():
