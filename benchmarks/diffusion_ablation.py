@@ -22,6 +22,7 @@ VARIANTS = {
     "time scaling only": dict(project=False, retime=True, repair_steps=0),
     "projection + time scaling": dict(project=True, retime=True, repair_steps=0),
     "+ static-torque repair (default)": dict(project=True, retime=True),
+    "default without re-derived derivatives": dict(project=True, retime=True, rederive=False),
     "default, no collision guidance": dict(project=True, retime=True, guidance_beta=0.0),
     "default + torque guidance in the loop": dict(project=True, retime=True, torque_beta=2.0),
 }
