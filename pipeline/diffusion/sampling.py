@@ -45,7 +45,7 @@ class SamplerConfig:
     first_tries: int = 2  # first tries before the batches: most tasks end here (the network's batch-1 pass
     # takes 1.3 ms, batch 2 4.2 ms: two sequential singles are the cheapest best-of-2)
     guidance_beta: float = 0.05  # collision-guidance step on normalized positions
-    first_guidance: bool = False  # guide the first tries too (it changes no first-try outcome: 66/100 either way)
+    first_guidance: bool = False  # guide the first tries too (measured: no more valid first samples, 2.4 ms slower)
     guidance_margin_m: float = 0.02
     torque_beta: float = 0.0  # torque-guidance step (0 = off): pushes samples inside the torque limits
     torque_static_only: bool = True  # guide on the static (gravity + payload) torque only
