@@ -12,6 +12,7 @@ Candidates are sampled K at a time in one batch and returned in order; the calle
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -57,7 +58,6 @@ class SamplerConfig:
     retime: bool = True
     seed: int = 0
     jit: bool = True  # run the network as a frozen TorchScript trace (one per batch size): 1.2 ms against 2.3 ms eager
-
 
     @property
     def n_steps(self) -> int:
@@ -118,8 +118,6 @@ class DiffusionPlanner(Planner):
         if k not in self._nets:
             example = (torch.zeros(k, self.n, self.mcfg.channels), torch.zeros(k, dtype=torch.long),
                        torch.zeros(k, self.mcfg.global_cond_dim - self.mcfg.step_embed_dim))
-            import warnings
-
             # TorchScript is deprecated in favour of torch.compile, whose first call compiles C++ for tens
             # of seconds: too slow for a command that plans one task. If tracing ever fails, run eager.
             try:
