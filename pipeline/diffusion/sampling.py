@@ -1,12 +1,15 @@
-"""Planning with the trained diffusion model: DDPM / DDIM sampling through diffusers schedulers,
-inpainting of start and goal, joint-limit clamping, collision guidance, then the two steps that turn a
-sample into a trajectory a robot can execute:
+"""Planning with the trained diffusion model: DDPM / DDIM sampling through diffusers schedulers
+(trailing timestep spacing), inpainting of start and goal, joint-limit clamping, collision guidance,
+then the steps that turn a sample into a trajectory a robot can execute:
 
-1. projection onto the integration and boundary constraints (`core.projection`), in normalized time;
-2. one uniform time scaling: the duration is the model's own (its log-duration channel) unless
+1. projection onto the integration and boundary constraints (`core.projection`), in normalized time,
+   with the derivatives re-derived from the projected positions and projected again;
+2. a static-torque repair of the paths that cannot hold the payload at rest somewhere inside;
+3. one uniform time scaling: the duration is the model's own (its log-duration channel) unless
    velocity, acceleration or torque at the target payload need more (`core.retime.minimal_duration`).
 
-Candidates are sampled K at a time in one batch and returned in order; the caller validates.
+`DiffusionPlanner.plan` escalates, cheapest first: single-sample unguided tries with few steps, then
+guided best-of-K batches; every candidate is validated and the first valid one returned.
 """
 
 from __future__ import annotations
