@@ -198,8 +198,7 @@ TIMED_SCHEMA = pa.schema([pa.field("task_id", pa.string()), pa.field("t", VECTOR
 
 
 def time_shard(p: DataParams, shard: int, tasks: list[Task], paths: pa.Table) -> pa.Table:
-    from pipeline.core.dynamics import PayloadDynamics
-    from pipeline.core.dynamics import static_capacity
+    from pipeline.core.dynamics import PayloadDynamics, static_capacity
     from pipeline.timeparam import TimingConfig, time_path
 
     dyn = PayloadDynamics()

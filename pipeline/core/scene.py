@@ -44,6 +44,12 @@ class Box:
             "quaternion_xyzw": list(self.quaternion_xyzw),
         }
 
+    @classmethod
+    def from_json(cls, d: dict) -> "Box":
+        """Inverse of `to_json` (for boxes this project wrote; task files go through `core.tasks`,
+        which validates every field)."""
+        return cls(tuple(d["center"]), tuple(d["half_extents"]), tuple(d.get("quaternion_xyzw", (0.0, 0.0, 0.0, 1.0))))
+
 
 @dataclass
 class CollisionScene:

@@ -71,12 +71,7 @@ def _scene_column(raw: list[str]) -> np.ndarray:
     from pipeline.core.scene import Box
     from pipeline.diffusion.encodings import scene_features
 
-    feats = []
-    for doc in raw:
-        boxes = [Box(tuple(b["center"]), tuple(b["half_extents"]), tuple(b.get("quaternion_xyzw", (0, 0, 0, 1))))
-                 for b in json.loads(doc)]
-        feats.append(scene_features(boxes))
-    return np.array(feats)
+    return np.array([scene_features([Box.from_json(b) for b in json.loads(doc)]) for doc in raw])
 
 
 def to_channels(t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:

@@ -34,6 +34,7 @@ from pipeline.diffusion.encodings import base_encoding, inference_encoding, norm
 from pipeline.planners.base import PlanOutcome, Planner, Trajectory, endpoint_payload_failure
 
 DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models"
+REPAIR_LIMIT_SCALE = 0.97  # the static-torque repair works on the excess above this fraction of the limits
 
 
 @dataclass
@@ -94,6 +95,8 @@ class DiffusionPlanner(Planner):
         self.first_scheduler.set_timesteps(self.cfg.n_first_steps)
         self.dynamics = PayloadDynamics()
         self.validator = Validator(self.dynamics)
+        panda = self.dynamics.panda
+        self._gravity_data = (panda.model.createData(), panda.model_unit_payload.createData())  # repair derivatives
         self.torch_panda = TorchPanda(torch.float32)
         self._torch_dyn = None
         self.generator = torch.Generator().manual_seed(self.cfg.seed)
@@ -203,28 +206,20 @@ class DiffusionPlanner(Planner):
     # ------------------------------------------------------------------ to trajectories
     def _repair(self, q: np.ndarray, task: Task) -> np.ndarray:
         """Move the interior of each sampled path (B, N, 7) down the gradient of its static torque
-        excess (gravity and payload at rest above 0.97 x the limits), a bounded step at a time, until
-        none is left: a path that cannot hold the payload at rest cannot be made valid by slowing down.
+        excess (gravity and payload at rest above REPAIR_LIMIT_SCALE x the limits), a bounded step at a
+        time, until none is left: a path that cannot hold the payload at rest cannot be made valid by slowing down.
         (The same with the sphere-model obstacle penetration added made results worse: 26/30 against
         29/30 valid at 3 kg, by pushing paths into self-collision, which the spheres do not model; as
         a second chance for colliding candidates only, it cost seconds and rescued none.)"""
         import pinocchio as pin
 
         panda = self.dynamics.panda
-        if not hasattr(self, "_gravity_data"):
-            self._gravity_data = (panda.model.createData(), panda.model_unit_payload.createData())
         d_arm, d_unit = self._gravity_data
         m = float(task.payload_kg)
-        limit = 0.97 * TAU_MAX
         q = np.array(q, dtype=float)
-        b, n, _ = q.shape
         for _ in range(self.cfg.repair_steps):
-            flat = q.reshape(-1, 7)
-            zero = np.zeros_like(flat)
-            g0, gb = self.dynamics.affine_torque(flat, zero, zero)
-            tau = g0 + m * gb
-            excess = np.maximum(np.abs(tau) - limit, 0.0)
-            excess.reshape(b, n, 7)[:, [0, -1]] = 0.0  # the endpoints stay where the task puts them
+            tau, excess = self._static_excess(q, m)
+            flat, tau, excess = q.reshape(-1, 7), tau.reshape(-1, 7), excess.reshape(-1, 7)
             rows = np.flatnonzero(excess.any(axis=1))
             if len(rows) == 0:
                 break
@@ -235,7 +230,7 @@ class DiffusionPlanner(Planner):
                 j_arm = np.array(pin.computeGeneralizedGravityDerivatives(panda.model, d_arm, flat[r]))
                 j_unit = np.array(pin.computeGeneralizedGravityDerivatives(panda.model_unit_payload, d_unit, flat[r]))
                 grad[r] = weight[r] @ ((1.0 - m) * j_arm + m * j_unit)
-            grad = grad.reshape(b, n, 7)
+            grad = grad.reshape(q.shape)
             scale = np.maximum(np.abs(grad).max(axis=(1, 2), keepdims=True), 1e-12)
             q = np.clip(q - self.cfg.repair_step_rad * grad / scale, Q_MIN, Q_MAX)
         return q
@@ -252,18 +247,26 @@ class DiffusionPlanner(Planner):
         return [self._timed(task, q[i], dq[i], ddq[i], durations[i]) for i in range(len(q))]
 
     def _repaired_profiles(self, task: Task, q, dq, ddq):
-        """Repair only the candidates whose static torque exceeds 0.97 x the limits somewhere inside
+        """Repair only the candidates whose static torque exceeds REPAIR_LIMIT_SCALE x the limits inside
         (one batched Pinocchio RNEA decides; most candidates at moderate payloads skip the repair)."""
-        flat = q.reshape(-1, 7)
-        zero = np.zeros_like(flat)
-        g0, gb = self.dynamics.affine_torque(flat, zero, zero)
-        excess = (np.abs(g0 + task.payload_kg * gb) > 0.97 * TAU_MAX).reshape(q.shape)[:, 1:-1]  # interior
+        _, excess = self._static_excess(q, task.payload_kg)
         rows = np.flatnonzero(excess.any(axis=(1, 2)))
         if len(rows) == 0:
             return q, dq, ddq
         q, dq, ddq = q.copy(), dq.copy(), ddq.copy()
         q[rows], dq[rows], ddq[rows] = self._rederived(task, self._repair(q[rows], task))
         return q, dq, ddq
+
+    def _static_excess(self, q: np.ndarray, payload_kg: float) -> tuple[np.ndarray, np.ndarray]:
+        """Static torque (gravity and payload at rest) of the paths q (B, N, 7) in one batched RNEA,
+        and its excess above REPAIR_LIMIT_SCALE x the limits, zero at the endpoints (the task fixes them)."""
+        flat = q.reshape(-1, 7)
+        zero = np.zeros_like(flat)
+        g0, gb = self.dynamics.affine_torque(flat, zero, zero)
+        tau = (g0 + payload_kg * gb).reshape(q.shape)
+        excess = np.maximum(np.abs(tau) - REPAIR_LIMIT_SCALE * TAU_MAX, 0.0)
+        excess[:, [0, -1]] = 0.0
+        return tau, excess
 
     def _rederived(self, task: Task, q):
         """Velocities and accelerations of the paths q (B, N, 7) by central differences, projected
