@@ -44,6 +44,16 @@ train_ship_scene:
   down_dims: [32, 64, 128]
   obstacle_cond: true
 
+# A smaller one-hot model for latency (models/one-hot-small.pt, issue 7): train_ship at a quarter of the
+# network (down_dims 16, 32, 64), trained longer since each step is cheaper.
+train_ship_small:
+  steps: 5000
+  batch_size: 128
+  lr: 0.0005
+  warmup_steps: 150
+  log_every: 100
+  down_dims: [16, 32, 64]
+
 # Default profile of the evaluation (inside `make repro`): a reduced benchmark on the models trained above.
 evaluate:
   out: reports/eval-quick

@@ -89,6 +89,21 @@ def test_affine_torque_matches_rnea(dynamics, reference_torque, m):
     assert_close_rel(dynamics.torque(q, qd, qdd, m), expected, 1e-9)
 
 
+def test_payload_models_cached_and_bounded(reference_torque):
+    """`torque` runs on one model per payload (kept for the last POOL_CACHE payloads): every payload,
+    evicted and rebuilt ones included, gives the SPEC torque."""
+    from pipeline.core.dynamics import POOL_CACHE
+
+    dyn = PayloadDynamics()
+    q, qd, qdd = random_states(20, seed=8)
+    masses = [0.5 * k for k in range(POOL_CACHE + 3)] + [0.0, 2.5]
+    for m in masses:
+        assert_close_rel(dyn.torque(q, qd, qdd, m), reference_torque.torque(q, qd, qdd, m), 1e-9)
+        assert len(dyn._payload_pools) <= POOL_CACHE
+    assert list(dyn._payload_pools)[-1] == 2.5
+    assert dyn.torque(q[0], qd[0], qdd[0], 3.0).shape == (1, 7)
+
+
 def test_affine_torque_rnea_written_out(dynamics, reference_torque):
     """The same check with the 4.2 kg model built inline at the panda_hand_tcp frame placement."""
     panda = load_panda()

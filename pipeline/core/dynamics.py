@@ -13,6 +13,7 @@ import pinocchio as pin
 from pipeline.core.robot import TAU_MAX, Panda, friction_torque, load_panda
 
 RELATIVE_SLACK = 1e-3  # SPEC 6.3: relative slack on velocity, acceleration and torque limits
+POOL_CACHE = 8  # payload-specific model pools kept per PayloadDynamics
 
 
 class PayloadDynamics:
@@ -23,6 +24,8 @@ class PayloadDynamics:
         self.num_threads = num_threads
         self._pool_arm = pin.ModelPool(self.panda.model, pool_size)
         self._pool_unit = pin.ModelPool(self.panda.model_unit_payload, pool_size)
+        self._pool_size = pool_size
+        self._payload_pools: dict[float, pin.ModelPool] = {}
 
     def affine_torque(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(tau0, b), each (N, 7), for states of shape (N, 7): tau(m) = tau0 + m * b."""
@@ -37,13 +40,30 @@ class PayloadDynamics:
         return tau0, b
 
     def rigid_body_torque(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, payload_kg: float) -> np.ndarray:
-        """RNEA of the arm carrying the payload, without friction: (N, 7)."""
-        tau0, b = self.affine_torque(q, qd, qdd)
-        return tau0 - friction_torque(np.atleast_2d(qd)) + payload_kg * b
+        """RNEA of the arm carrying the payload, without friction: (N, 7), one batched call on the model
+        with the payload attached (`payload_pool`)."""
+        q_t, qd_t, qdd_t = (np.ascontiguousarray(np.atleast_2d(x).T, dtype=float) for x in (q, qd, qdd))
+        pool = self.payload_pool(payload_kg)
+        return pin.rneaInParallel(self.num_threads, pool, q_t, qd_t, qdd_t).reshape(q_t.shape).T
 
     def torque(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, payload_kg: float) -> np.ndarray:
-        tau0, b = self.affine_torque(q, qd, qdd)
-        return tau0 + payload_kg * b
+        """SPEC section 2 torque at one payload, (N, 7): equal to tau0 + m b (RNEA is linear in the
+        payload's mass) at half the cost of `affine_torque`."""
+        return self.rigid_body_torque(q, qd, qdd, payload_kg) + friction_torque(np.atleast_2d(qd))
+
+    def payload_pool(self, payload_kg: float) -> pin.ModelPool:
+        """Model pool of the arm with a `payload_kg` point mass at the TCP (the last POOL_CACHE kept)."""
+        m = float(payload_kg)
+        pool = self._payload_pools.pop(m, None)
+        if pool is None:
+            model = pin.Model(self.panda.model)
+            tcp = model.frames[self.panda.tcp_frame_id]
+            model.appendBodyToJoint(tcp.parentJoint, pin.Inertia(m, np.zeros(3), np.zeros((3, 3))), tcp.placement)
+            pool = pin.ModelPool(model, self._pool_size)
+        self._payload_pools[m] = pool  # most recent last
+        while len(self._payload_pools) > POOL_CACHE:
+            self._payload_pools.pop(next(iter(self._payload_pools)))
+        return pool
 
 
 def sample_and_midpoint_states(t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray):

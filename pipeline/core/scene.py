@@ -10,6 +10,7 @@ which 967 collide; `tests/test_scene.py` keeps that checked).
 from __future__ import annotations
 
 import functools
+import threading
 from dataclasses import dataclass, field
 
 import coal
@@ -51,10 +52,69 @@ class Box:
         return cls(tuple(d["center"]), tuple(d["half_extents"]), tuple(d.get("quaternion_xyzw", (0.0, 0.0, 0.0, 1.0))))
 
 
+def _scene_geometry(panda: Panda, boxes: list[coal.Box], placements: list[pin.SE3]) -> tuple[pin.GeometryModel, list[int]]:
+    """The Panda's collision model (SRDF-filtered self pairs) plus one object per box, each paired with
+    every robot geometry except the base link's."""
+    geom = panda.collision_model.copy()
+    robot_ids = [i for i, g in enumerate(geom.geometryObjects) if not g.name.startswith(BASE_LINK_PREFIX)]
+    ids = []
+    for k, (shape, placement) in enumerate(zip(boxes, placements)):
+        oid = geom.addGeometryObject(pin.GeometryObject(f"obstacle_{k}", 0, 0, placement, shape))
+        ids.append(oid)
+        for rid in robot_ids:
+            geom.addCollisionPair(pin.CollisionPair(rid, oid))
+    return geom, ids
+
+
+class _BoxSlots:
+    """The scene geometry with k box slots, built once per (k, margin, threads) and process: a scene
+    writes its boxes into the slots (sizes in place in the shared coal shapes, local AABBs recomputed,
+    placements synced into the broadphase pool) instead of building its own geometry, data and pool
+    (0.3-0.8 ms per task). `tests/test_scene.py` checks the verdicts against scenes built from scratch,
+    with scenes loaded in turn."""
+
+    def __init__(self, panda: Panda, k: int, num_threads: int):
+        self.panda = panda
+        self.boxes = [coal.Box(1.0, 1.0, 1.0) for _ in range(k)]
+        self.geometry_model, self.ids = _scene_geometry(panda, self.boxes, [pin.SE3.Identity()] * k)
+        self.data = panda.model.createData()
+        self.geom_data = self.geometry_model.createData()
+        self.pool = pin.BroadPhaseManagerPool_DynamicAABBTreeCollisionManager(panda.model, self.geometry_model,
+                                                                               max(1, num_threads))
+        self._bp_geom_data = self.geometry_model.createData()
+        self.broadphase = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(panda.model, self.geometry_model,
+                                                                                self._bp_geom_data)
+        self.loaded = None  # the scene whose boxes are in the slots
+        self.lock = threading.RLock()
+
+    def load(self, scene: "CollisionScene") -> None:
+        if self.loaded is scene:
+            return
+        for shape, oid, box in zip(self.boxes, self.ids, scene.boxes):
+            shape.halfSide = np.asarray(box.half_extents, dtype=float)
+            shape.computeLocalAABB()
+            self.geometry_model.geometryObjects[oid].placement = box.placement()
+        self.pool.sync(self.geometry_model, self.ids)
+        self.loaded = scene
+
+
+_SLOTS: dict[tuple, _BoxSlots] = {}
+
+
+def _slots(panda: Panda, k: int, margin: float, num_threads: int) -> _BoxSlots:
+    key = (id(panda), k, float(margin), num_threads)  # scenes with a margin get their own slots: planners
+    slots = _SLOTS.get(key)  # alternate between a clearance scene and the exact one
+    if slots is None or slots.panda is not panda:
+        slots = _SLOTS[key] = _BoxSlots(panda, k, num_threads)
+    return slots
+
+
 @dataclass
 class CollisionScene:
     """The Panda among `obstacles` (the table first). `margin` inflates every obstacle, for planners
-    that want clearance; the validator always uses margin 0."""
+    that want clearance; the validator always uses margin 0. Checks run on the process's shared
+    geometry for this many boxes (`_BoxSlots`); `in_collision_batch_exhaustive`, the reference the
+    tests hold them to, builds this scene's own geometry from scratch."""
 
     obstacles: list[Box]
     margin: float = 0.0
@@ -62,68 +122,48 @@ class CollisionScene:
     num_threads: int = 1
 
     def __post_init__(self):
-        model = self.panda.model
-        geom = self.panda.collision_model.copy()
-        robot_ids = [i for i, g in enumerate(geom.geometryObjects) if not g.name.startswith(BASE_LINK_PREFIX)]
-        for k, box in enumerate(self.obstacles):
-            b = box.inflated(self.margin) if self.margin else box
-            obj = pin.GeometryObject(f"obstacle_{k}", 0, 0, b.placement(), coal.Box(*(2.0 * np.asarray(b.half_extents))))
-            oid = geom.addGeometryObject(obj)
-            for rid in robot_ids:
-                geom.addCollisionPair(pin.CollisionPair(rid, oid))
-        self.geometry_model = geom
-        self._datas = None  # (pin.Data, pin.GeometryData), made on first use (0.2 ms each)
-        self._pool = None
-        self._bp_pool = None
-        self._broadphase = None
+        self.boxes = [b.inflated(self.margin) if self.margin else b for b in self.obstacles]
+        self._slots = _slots(self.panda, len(self.boxes), self.margin, self.num_threads)
+        self._pool = None  # GeometryPool of this scene's own geometry (the exhaustive reference)
 
-    @property
-    def _data(self):
-        if self._datas is None:
-            self._datas = (self.panda.model.createData(), self.geometry_model.createData())
-        return self._datas[0]
-
-    @property
-    def _geom_data(self):
-        self._data  # noqa: B018 - creates both
-        return self._datas[1]
+    def _loaded(self) -> _BoxSlots:
+        self._slots.load(self)
+        return self._slots
 
     def in_collision(self, q: np.ndarray) -> bool:
-        return bool(pin.computeCollisions(self.panda.model, self._data, self.geometry_model, self._geom_data,
-                                          np.asarray(q, dtype=float), True))
+        """Every SRDF-filtered pair at q (the exhaustive pair loop)."""
+        with self._slots.lock:
+            s = self._loaded()
+            return bool(pin.computeCollisions(self.panda.model, s.data, s.geometry_model, s.geom_data,
+                                              np.asarray(q, dtype=float), True))
 
     def in_collision_broadphase(self, q: np.ndarray) -> bool:
         """Same verdict as `in_collision` through coal's dynamic AABB tree (about 5x faster on the
         tabletop scenes)."""
-        if self._broadphase is None:
-            self._bp_data = self.geometry_model.createData()
-            self._broadphase = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(
-                self.panda.model, self.geometry_model, self._bp_data)
-        return bool(pin.computeCollisions(self.panda.model, self._data, self._broadphase,
-                                          np.asarray(q, dtype=float), True))
+        with self._slots.lock:
+            s = self._loaded()
+            return bool(pin.computeCollisions(self.panda.model, s.data, s.broadphase, np.asarray(q, dtype=float), True))
 
     def colliding_pair(self, q: np.ndarray) -> tuple[str, str] | None:
         """Names of the first colliding pair at q, or None."""
-        pin.computeCollisions(self.panda.model, self._data, self.geometry_model, self._geom_data,
-                              np.asarray(q, dtype=float), True)
-        for k, res in enumerate(self._geom_data.collisionResults):
-            if res.isCollision():
-                pair = self.geometry_model.collisionPairs[k]
-                objs = self.geometry_model.geometryObjects
-                return objs[pair.first].name, objs[pair.second].name
+        with self._slots.lock:
+            s = self._loaded()
+            pin.computeCollisions(self.panda.model, s.data, s.geometry_model, s.geom_data, np.asarray(q, dtype=float), True)
+            for k, res in enumerate(s.geom_data.collisionResults):
+                if res.isCollision():
+                    pair = s.geometry_model.collisionPairs[k]
+                    objs = s.geometry_model.geometryObjects
+                    return objs[pair.first].name, objs[pair.second].name
         return None
 
     def _broadphase_batch(self, qs: np.ndarray, stop_at_first: bool) -> np.ndarray:
         """Flags per row of qs (B, 7) from one `computeCollisionsInParallel` call over a broadphase
         pool (5.4 against 10.6 us per configuration for a Python loop over `in_collision_broadphase`)."""
-        qs = np.atleast_2d(np.asarray(qs, dtype=float))
-        if self._bp_pool is None:
-            self._bp_pool = pin.BroadPhaseManagerPool_DynamicAABBTreeCollisionManager(
-                self.panda.model, self.geometry_model, max(1, self.num_threads))
+        qs = np.ascontiguousarray(np.atleast_2d(np.asarray(qs, dtype=float)).T)
         # one thread walks the batch in order, so stopping at the first hit still finds the earliest one
         stop = stop_at_first and self.num_threads == 1
-        res = pin.computeCollisionsInParallel(max(1, self.num_threads), self._bp_pool, np.ascontiguousarray(qs.T),
-                                              True, stop)
+        with self._slots.lock:
+            res = pin.computeCollisionsInParallel(max(1, self.num_threads), self._loaded().pool, qs, True, stop)
         return np.asarray(res, dtype=bool)
 
     def first_collision(self, qs: np.ndarray) -> int:
@@ -136,11 +176,14 @@ class CollisionScene:
         return self._broadphase_batch(qs, stop_at_first=False)
 
     def in_collision_batch_exhaustive(self, qs: np.ndarray) -> np.ndarray:
-        """Boolean flag per row of qs (B, 7) from every pair, in one `computeCollisionsInParallel` call
-        (the reference the broadphase is tested against)."""
+        """Boolean flag per row of qs (B, 7) from every pair of this scene's own geometry, built from
+        scratch (not the shared slots), in one `computeCollisionsInParallel` call: the reference the
+        other checks are tested against."""
         qs = np.atleast_2d(qs)
         if self._pool is None:
-            self._pool = pin.GeometryPool(self.panda.model, self.geometry_model, 1)
+            shapes = [coal.Box(*(2.0 * np.asarray(b.half_extents))) for b in self.boxes]
+            geom, _ = _scene_geometry(self.panda, shapes, [b.placement() for b in self.boxes])
+            self._pool = pin.GeometryPool(self.panda.model, geom, 1)
         res = pin.computeCollisionsInParallel(self.num_threads, self._pool,
                                               np.ascontiguousarray(qs.T, dtype=float), True, False)
         return np.asarray(res, dtype=bool)

@@ -14,8 +14,10 @@ guided best-of-K batches; every candidate is validated and the first valid one r
 
 from __future__ import annotations
 
+import contextlib
 import time
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +37,18 @@ from pipeline.planners.base import PlanOutcome, Planner, Trajectory, endpoint_pa
 
 DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models"
 REPAIR_LIMIT_SCALE = 0.97  # the static-torque repair works on the excess above this fraction of the limits
+
+
+@contextlib.contextmanager
+def _mkldnn(enabled: bool):
+    """torch.backends.mkldnn.enabled for one block, restored after (torch's own `flags` context also
+    resets TF32 settings and warns on CPU builds)."""
+    before = torch.backends.mkldnn.enabled
+    torch.backends.mkldnn.enabled = enabled
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.enabled = before
 
 
 @dataclass
@@ -62,6 +76,8 @@ class SamplerConfig:
     retime: bool = True
     seed: int = 0
     jit: bool = True  # run the network as a frozen TorchScript trace (one per batch size): 1.2 ms against 2.3 ms eager
+    mkldnn: bool = False  # oneDNN convolutions: measured slower at these sizes (batch 8: 11.8 ms a pass against
+    # 7.7 ms with PyTorch's own im2col convolution; batch 1 takes the latter either way)
 
     @property
     def n_steps(self) -> int:
@@ -142,14 +158,20 @@ class DiffusionPlanner(Planner):
         x[:, :, :7] = torch.maximum(torch.minimum(x[:, :, :7], self._qhi_n), self._qlo_n)
         return x
 
-    @torch.no_grad()  # not inference_mode: the guidance steps take gradients inside
-    def _denoise(self, task: Task, k: int, guide: bool = True, first: bool = False) -> np.ndarray:
+    def _conditioning(self, task: Task) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Normalized start and goal (7,) and the network's conditioning vector (D,) of a task."""
         start_n = torch.tensor(self.norm.normalize_q(task.start), dtype=torch.float32)
         goal_n = torch.tensor(self.norm.normalize_q(task.goal), dtype=torch.float32)
         enc = torch.tensor(normalize(inference_encoding(self.encoding, task.payload_kg)), dtype=torch.float32)
         cond = enc if not self.mcfg.endpoint_cond else torch.cat([enc, start_n, goal_n])
         if self.mcfg.obstacle_cond:
             cond = torch.cat([cond, torch.tensor(scene_features(task.obstacles), dtype=torch.float32)])
+        return start_n, goal_n, cond
+
+    @torch.no_grad()  # not inference_mode: the guidance steps take gradients inside
+    def _denoise(self, task: Task, k: int, guide: bool = True, first: bool = False,
+                 conditioning: tuple | None = None) -> np.ndarray:
+        start_n, goal_n, cond = conditioning or self._conditioning(task)
         cond = cond.expand(k, -1).contiguous()  # a stride-0 batch costs the frozen network 0.3 ms a pass
         x = torch.randn((k, self.n, self.mcfg.channels), generator=self.generator)
         x = self._inpaint(x, start_n, goal_n)
@@ -157,7 +179,8 @@ class DiffusionPlanner(Planner):
         net = self._net(k)
         scheduler = self.first_scheduler if first else self.scheduler
         for ts in scheduler.timesteps:
-            eps = net(x, ts.expand(k), cond)
+            with _mkldnn(self.cfg.mkldnn):
+                eps = net(x, ts.expand(k), cond)
             x = scheduler.step(eps, ts, x, generator=self.generator).prev_sample
             if boxes is not None:
                 x = self._guide(x, boxes)
@@ -235,7 +258,9 @@ class DiffusionPlanner(Planner):
             q = np.clip(q - self.cfg.repair_step_rad * grad / scale, Q_MIN, Q_MAX)
         return q
 
-    def to_trajectories(self, task: Task, raw: np.ndarray) -> list[Trajectory | None]:
+    def to_trajectories(self, task: Task, raw: np.ndarray) -> Iterator[Trajectory | None]:
+        """The candidates of a sampled batch as trajectories, in order: projection and the repair run on
+        the whole batch at once, the time scaling of each candidate only when the caller reaches it."""
         q, dq, ddq, log_t = raw[..., :7], raw[..., 7:14], raw[..., 14:21], raw[..., 21]
         durations = np.exp(np.mean(log_t, axis=-1))
         if self.cfg.project:
@@ -244,7 +269,7 @@ class DiffusionPlanner(Planner):
                 q, dq, ddq = self._rederived(task, q)
         if self.cfg.repair_steps:
             q, dq, ddq = self._repaired_profiles(task, q, dq, ddq)
-        return [self._timed(task, q[i], dq[i], ddq[i], durations[i]) for i in range(len(q))]
+        return (self._timed(task, q[i], dq[i], ddq[i], durations[i]) for i in range(len(q)))
 
     def _repaired_profiles(self, task: Task, q, dq, ddq):
         """Repair only the candidates whose static torque exceeds REPAIR_LIMIT_SCALE x the limits inside
@@ -262,8 +287,7 @@ class DiffusionPlanner(Planner):
         and its excess above REPAIR_LIMIT_SCALE x the limits, zero at the endpoints (the task fixes them)."""
         flat = q.reshape(-1, 7)
         zero = np.zeros_like(flat)
-        g0, gb = self.dynamics.affine_torque(flat, zero, zero)
-        tau = (g0 + payload_kg * gb).reshape(q.shape)
+        tau = self.dynamics.torque(flat, zero, zero, payload_kg).reshape(q.shape)
         excess = np.maximum(np.abs(tau) - REPAIR_LIMIT_SCALE * TAU_MAX, 0.0)
         excess[:, [0, -1]] = 0.0
         return tau, excess
@@ -295,12 +319,13 @@ class DiffusionPlanner(Planner):
             return PlanOutcome(None, static, {"candidates": 0})
         first = [self.cfg.first_batch] * (self.cfg.first_tries if self.cfg.first_batch else 0)
         sizes = first + [self.cfg.candidates] * self.cfg.batches
+        conditioning = self._conditioning(task)
         for batch, size in enumerate(sizes):
             if batch and time.perf_counter() >= deadline:
                 break
             is_first = batch < len(first)
             guide = not is_first or self.cfg.first_guidance
-            for traj in self.to_trajectories(task, self._denoise(task, size, guide, first=is_first)):
+            for traj in self.to_trajectories(task, self._denoise(task, size, guide, is_first, conditioning)):
                 tried += 1
                 if traj is None:
                     last = "static torque above the limit along the sampled path"
