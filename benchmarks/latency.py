@@ -2,12 +2,15 @@
 time scaling and validation) beside toppra-torque, in the same run.
 
     python benchmarks/latency.py [--tasks reports/eval/tasks.json] [--n 50] [--payload 3 6 9]
-                                 [--checkpoint models/one-hot.pt] [--budget 2] [--levers] [--out FILE]
+                                 [--checkpoint models/one-hot.pt [more.pt ...]] [--budget 2] [--levers]
+                                 [--out FILE]
 
-With --levers, variants of the diffusion planner measure the levers: the default (DDIM, trailing schedule, two
-single-sample unguided 1-step first tries through the frozen TorchScript network, then guided 5-step
-best-of-8 batches), more steps on the first tries, the eager network, guided first tries, one first
-try, and best-of-8 from the start. torch runs with one intra-op thread. Prints a JSON report (median / p90 / mean ms and success)
+Several checkpoints are measured one after the other in the same run (the default sampler each; the
+first checkpoint's name is the headline row). With --levers, variants of the diffusion planner measure the levers: the default (DDIM, two single-sample unguided
+1-step first tries from t=30 through the frozen TorchScript network, then guided 5-step best-of-8
+batches on the trailing schedule), first tries from t=99 or t=60, more steps on them, the eager network, guided first tries, one first
+try, best-of-8 from the start, a first round of one batch of 2, no collision screening of paths
+before their time scaling, and oneDNN convolutions. torch runs with one intra-op thread. Prints a JSON report (median / p90 / mean ms and success)
 and writes it to --out.
 """
 
@@ -35,7 +38,7 @@ def main() -> None:
     ap.add_argument("--tasks", default="reports/eval/tasks.json")
     ap.add_argument("--n", type=int, default=50)
     ap.add_argument("--payload", type=float, nargs="+", default=[3.0])
-    ap.add_argument("--checkpoint", default="models/one-hot.pt")
+    ap.add_argument("--checkpoint", nargs="+", default=["models/one-hot.pt"])
     ap.add_argument("--budget", type=float, default=2.0, help="seconds per task, every method (the evaluation's)")
     ap.add_argument("--levers", action="store_true", help="also the variants of the diffusion planner")
     ap.add_argument("--out", default=None, help="also write the JSON report here")
@@ -51,24 +54,31 @@ def main() -> None:
     torch.set_num_threads(1)
     seed_process(5)
     validator = Validator()
-    default = "diffusion-ddim/one-hot (default: 2 first tries of 1 step, then 5-step batches of 8)"
-    variants = {default: SamplerConfig()}
+    default = "diffusion-ddim/one-hot (default: 2 first tries of 1 step from t=30, then 5-step batches of 8)"
+    variants = {default: (args.checkpoint[0], SamplerConfig())}
+    for ckpt in args.checkpoint[1:]:
+        variants[f"diffusion-ddim/one-hot {ckpt}"] = (ckpt, SamplerConfig())
     if args.levers:
         variants.update({
-            "first tries of 2 steps": SamplerConfig(first_steps=2),
-            "first tries of 5 steps": SamplerConfig(first_steps=5),
-            "eager network (no TorchScript)": SamplerConfig(jit=False),
-            "guided first tries": SamplerConfig(first_guidance=True),
-            "one first try": SamplerConfig(first_tries=1),
-            "K=8 batches only": SamplerConfig(first_batch=0),
+            "first tries from t=99 (trailing)": (args.checkpoint[0], SamplerConfig(first_start=-1)),
+            "first tries from t=60": (args.checkpoint[0], SamplerConfig(first_start=60)),
+            "first tries of 2 steps from t=99": (args.checkpoint[0], SamplerConfig(first_steps=2, first_start=-1)),
+            "first tries of 5 steps from t=99": (args.checkpoint[0], SamplerConfig(first_steps=5, first_start=-1)),
+            "eager network (no TorchScript)": (args.checkpoint[0], SamplerConfig(jit=False)),
+            "guided first tries": (args.checkpoint[0], SamplerConfig(first_guidance=True)),
+            "one first try": (args.checkpoint[0], SamplerConfig(first_tries=1)),
+            "K=8 batches only": (args.checkpoint[0], SamplerConfig(first_batch=0)),
+            "first round one batch of 2": (args.checkpoint[0], SamplerConfig(first_batch=2, first_tries=1)),
+            "no collision screening before timing": (args.checkpoint[0], SamplerConfig(screen_collisions=False)),
+            "oneDNN convolutions": (args.checkpoint[0], SamplerConfig(mkldnn=True)),
         })
-    report = {"tasks_file": args.tasks, "tasks": args.n, "checkpoint": args.checkpoint, "budget_s": args.budget,
+    report = {"tasks_file": args.tasks, "tasks": args.n, "checkpoints": args.checkpoint, "budget_s": args.budget,
               "torch_threads": 1, "payloads": {}}
     for payload in args.payload:
         tasks = [t.with_payload(payload) for t in load_tasks(args.tasks)[: args.n]]
         res = {}
-        for name, cfg in variants.items():
-            res[name] = measure(DiffusionPlanner(args.checkpoint, "one-hot", cfg, args.budget), tasks, validator)
+        for name, (ckpt, cfg) in variants.items():
+            res[name] = measure(DiffusionPlanner(ckpt, "one-hot", cfg, args.budget), tasks, validator)
             print(f"{payload:g} kg", name, res[name], flush=True)
         res["toppra-torque"] = measure(ToppraTorque(time_budget_s=args.budget), tasks, validator)
         print(f"{payload:g} kg toppra-torque", res["toppra-torque"], flush=True)

@@ -36,6 +36,7 @@ class TrainConfig:
     val_fraction: float = 0.05
     log_every: int = 50
     down_dims: tuple[int, ...] = (48, 96, 192)
+    blocks: int = 2  # residual blocks per U-Net level (DiffusionConfig.blocks)
     film: bool = True
     endpoint_cond: bool = True
     obstacle_cond: bool = False  # condition on the scene's boxes as well (needs endpoint_cond)
@@ -84,7 +85,7 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
     model_cfg = DiffusionConfig(horizon=full.x.shape[1], channels=full.x.shape[2], encoding=encoding,
                                 payload_dim=cond_dim(encoding), endpoint_cond=cfg.endpoint_cond,
                                 obstacle_cond=cfg.obstacle_cond,
-                                down_dims=cfg.down_dims, film=cfg.film)
+                                down_dims=cfg.down_dims, blocks=cfg.blocks, film=cfg.film)
     model = ConditionalUnet1D(model_cfg)
     scheduler = DDPMScheduler(num_train_timesteps=model_cfg.num_train_timesteps, beta_schedule=model_cfg.beta_schedule,
                               prediction_type="epsilon", clip_sample=True)

@@ -5,6 +5,7 @@ fields through `run_task`."""
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ from pipeline.planners.slsqp import SlsqpPlanner
 TABLE = Box(center=(0.35, 0.0, -0.025), half_extents=(0.65, 0.8, 0.025))
 SRDF_DEFAULT = np.array([0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398])
 BUDGET_S = 5.0
+EVAL_TASKS = Path(__file__).resolve().parents[1] / "reports" / "eval" / "tasks.json"
 
 
 def _task(task_id: str, dq: dict[int, float], payload_kg: float = 3.0, obstacles=None) -> Task:
@@ -121,3 +123,21 @@ def test_kinodynamic_rrt_is_deterministic_per_seed(validator):
         np.testing.assert_array_equal(a.trajectory.t, b.trajectory.t)
         assert validator.check(task, a.trajectory.t, a.trajectory.q, a.trajectory.qd, a.trajectory.qdd).valid
     assert a.info["iterations"] == b.info["iterations"] > 1
+
+
+def test_endpoint_payload_check_matches_static_capacity():
+    """The one-RNEA shortcut of `endpoint_payload_failure` decides exactly as the static capacity of
+    start and goal, payloads right at each task's capacity included."""
+    from pipeline.core.dynamics import PayloadDynamics, static_capacity
+    from pipeline.core.tasks import load_tasks
+    from pipeline.planners.base import endpoint_payload_failure
+
+    dyn = PayloadDynamics()
+    failed = 0
+    for task in load_tasks(EVAL_TASKS)[:40]:
+        cap = static_capacity(np.vstack([task.start, task.goal]), dyn)
+        for m in (3.0, 9.0, cap - 1e-6, cap + 1e-6):
+            fails = bool(endpoint_payload_failure(task.with_payload(m), dyn))
+            assert fails == (cap < m), (task.id, m, cap)
+            failed += fails
+    assert 40 <= failed < 120

@@ -105,32 +105,35 @@ EVAL_TASKS = Path(__file__).resolve().parents[1] / "reports" / "eval" / "tasks.j
 
 
 @pytest.mark.skipif(not SHIPPED.exists() or not EVAL_TASKS.exists(), reason="shipped model or benchmark tasks missing")
-def test_shipped_model_beats_an_untrained_network_at_9kg():
-    """Best-of-4 DDIM samples, post-processed, on the unseen benchmark tasks whose endpoints can hold
-    9 kg: the shipped one-hot model finds valid trajectories for clearly more of them than the same
-    pipeline with a randomly initialized network (measured 12 vs 8 of 15; the post-processing alone
-    already rescues many, which is why the comparison is made where payload matters)."""
+def test_shipped_model_beats_an_untrained_network():
+    """First tries (one DDIM step from t = 30, unguided), post-processed, on the unseen benchmark tasks
+    whose endpoints can hold 9 kg: more samples of the shipped one-hot model are valid than of the same
+    pipeline with a randomly initialized network. The post-processing alone makes most samples valid
+    at light payloads (measured over 100 tasks x 16 samples: 80.2 % trained against 72.9 % untrained
+    at 3 kg, 72.8 against 64.9 % at 6 kg, 64.6 against 51.6 % at 9 kg), so the comparison is made
+    where payload matters most."""
     from pipeline.core.tasks import load_tasks
-    from pipeline.planners.base import endpoint_payload_failure
 
     validator = Validator()
+    from pipeline.planners.base import endpoint_payload_failure
 
-    def solved(planner):
-        tasks = [t.with_payload(9.0) for t in load_tasks(EVAL_TASKS)[:40]]
-        tasks = [t for t in tasks if not endpoint_payload_failure(t, planner.dynamics)]
+    tasks = [t.with_payload(9.0) for t in load_tasks(EVAL_TASKS)]
+    tasks = [t for t in tasks if not endpoint_payload_failure(t, validator.dynamics)]
+
+    def valid_samples(planner):
         ok = 0
         for task in tasks:
-            trajs = planner.to_trajectories(task, planner._denoise(task, 4))
-            ok += any(tr is not None and validator.check(task, tr.t, tr.q, tr.qd, tr.qdd).valid for tr in trajs)
-        return ok, len(tasks)
+            trajs = planner.to_trajectories(task, planner._denoise(task, 4, guide=False, first=True))
+            ok += sum(not isinstance(tr, str) and validator.check(task, tr.t, tr.q, tr.qd, tr.qdd).valid for tr in trajs)
+        return ok
 
-    trained, n = solved(DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=3)))
+    trained = valid_samples(DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=3)))
     untrained_planner = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=3))
     torch.manual_seed(0)
     for prm in untrained_planner.model.parameters():
         torch.nn.init.normal_(prm, std=0.05)
-    untrained, _ = solved(untrained_planner)
-    assert n >= 10 and trained >= 0.7 * n and trained >= untrained + 2, (trained, untrained, n)
+    untrained = valid_samples(untrained_planner)
+    assert len(tasks) >= 30 and trained >= 0.55 * 4 * len(tasks) and trained >= untrained + 10, (trained, untrained)
 
 
 def test_planned_trajectories_are_validated(overfit):
@@ -188,15 +191,22 @@ def test_frozen_network_matches_the_module(overfit):
 
 
 @pytest.mark.parametrize("steps", [1, 2, 5])
-def test_ddim_schedule_starts_from_pure_noise(overfit, steps):
-    """Few-step DDIM starts at the last training step (trailing spacing), where the model was trained
-    to see pure noise; a 1-step schedule is one real denoising step, not a pass at t = 0."""
+def test_ddim_schedules_start_where_configured(overfit, steps):
+    """The batches' few-step DDIM starts at the last training step (trailing spacing); the first tries
+    start at `first_start` (t = 30 by default: one real denoising step, neither a pass at t = 0, which
+    leading spacing gives a 1-step schedule, nor the degenerate t = 99); starts a schedule cannot
+    reach are refused."""
     root, _ = overfit
-    planner = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(steps=steps))
+    planner = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(steps=steps, first_steps=steps, first_start=90))
     last = planner.mcfg.num_train_timesteps - 1
     ts = planner.scheduler.timesteps.tolist()
     assert len(ts) == steps and ts[0] == last and ts == sorted(ts, reverse=True)
-    assert planner.first_scheduler.timesteps.tolist() == [last]  # the first tries: one step from pure noise
+    first = planner.first_scheduler.timesteps.tolist()
+    assert len(first) == steps and first[0] == 90 and first == sorted(first, reverse=True) and first[-1] >= 0
+    assert DiffusionPlanner(root / "m.pt", "one-hot").first_scheduler.timesteps.tolist() == [30]
+    assert DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(first_start=-1)).first_scheduler.timesteps.tolist() == [last]
+    with pytest.raises(ValueError, match="cannot start"):
+        DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(first_steps=5, first_start=40))
 
 
 def test_scene_features_describe_the_boxes_not_the_table():
@@ -231,3 +241,37 @@ def test_scene_conditioned_model_trains_and_plans(overfit, tmp_path):
     task = Task("x", arrays["start"][0], arrays["goal"][0], 1.0, [TABLE])
     raw = planner._denoise(task, 2)
     assert raw.shape == (2, planner.n, mcfg.channels) and np.all(np.isfinite(raw))
+
+
+def test_paths_past_a_position_limit_are_clipped_and_derived_again(overfit):
+    """Samples whose projected positions leave the joint range (here joint 4 pushed above its upper
+    limit mid-path) come back inside it, still consistent (SPEC 6.4 holds after the time scaling)."""
+    from pipeline.core.robot import Q_MAX, Q_MIN
+    from pipeline.core.tasks import Task
+    from pipeline.task_sampler import TABLE
+
+    root, _ = overfit
+    arrays = load_arrays(root / "ds")
+    task = Task("x", arrays["start"][0], arrays["goal"][0], 2.0, [TABLE])
+    cfg = dict(screen_collisions=False, repair_steps=0)
+    raw = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(**cfg))._denoise(task, 4)
+    n = raw.shape[1]
+    bump = np.linspace(task.start, task.goal, n)
+    lift = Q_MAX[3] + 0.3 - min(task.start[3], task.goal[3])
+    bump[:, 3] += lift * np.sin(np.linspace(0.0, np.pi, n)) ** 2  # joint 4 past its upper limit mid-path
+    raw[..., :7] = bump
+    raw[..., 7:14] = np.gradient(bump, 1.0 / (n - 1), axis=0)  # consistent derivatives: the projection keeps it
+    raw[..., 14:21] = np.gradient(raw[0, :, 7:14], 1.0 / (n - 1), axis=0)
+
+    def excess(planner):
+        trajs = [tr for tr in planner.to_trajectories(task, raw.copy()) if not isinstance(tr, str)]
+        assert len(trajs) == 4
+        return trajs, max(float(np.max(np.maximum(tr.q - Q_MAX, Q_MIN - tr.q))) for tr in trajs)
+
+    _, before = excess(DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(limit_passes=0, **cfg)))
+    trajs, after = excess(DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(**cfg)))
+    assert before > 0.1 and after <= 0.0, (before, after)
+    validator = Validator()
+    for tr in trajs:
+        v = validator.check(task, tr.t, tr.q, tr.qd, tr.qdd)
+        assert v.valid or v.condition >= 6, v

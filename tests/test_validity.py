@@ -9,7 +9,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from pipeline.core.robot import Q_MAX, Q_MIN, QD_MAX, QDD_MAX, load_panda
-from pipeline.core.scene import Box, CollisionScene
+from pipeline.core.scene import Box, CollisionScene, densify
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator
 
@@ -652,3 +652,28 @@ def test_a_remembered_verdict_follows_the_bytes(validator, spec_tasks, monkeypat
     validator.check(task.with_payload(task.payload_kg + 30.0), t, q, qd, qdd)
     validator.check(with_obstacles(task, Box((9.0, 9.0, 9.0), (0.1, 0.1, 0.1))), t, q, qd, qdd)
     assert len(calls) == 4
+
+
+def test_remembered_collision_follows_positions_and_obstacles(validator, sweep_case, monkeypatch):
+    """`first_collision` (condition 7 by itself) is computed once per obstacles and position bytes: a
+    remembered free path that is then edited in place, or checked among other obstacles, is checked again,
+    and the validator's condition 7 agrees with it in both directions."""
+    import collections
+
+    import pipeline.core.validity as validity
+
+    monkeypatch.setattr(validity, "_COLLISION_MEMO", collections.OrderedDict())
+    task, traj, box, mid = sweep_case
+    t, q, qd, qdd = (np.array(x) for x in traj)
+    blocked = with_obstacles(task, box)
+    assert validity.first_collision(task, q) == -1
+    hit = validity.first_collision(blocked, q)
+    assert hit > 0 and hit == CollisionScene(list(blocked.obstacles)).first_collision(densify(q))
+    assert len(validity._COLLISION_MEMO) == 2
+    expect_fail(validator.check(blocked, t, q, qd, qdd), 7, "collision", "obstacle_1")
+    expect_valid(validator.check(task, t, q, qd, qdd))
+    still = np.vstack([q[0], q[0]])  # no motion: free among the same obstacles
+    assert validity.first_collision(blocked, still) == -1
+    still[1] = q[1]  # edited in place into the colliding sweep: not the remembered -1
+    assert validity.first_collision(blocked, still) == hit
+    assert len(validity._COLLISION_MEMO) == 3  # the edited path has the sweep's bytes: remembered already

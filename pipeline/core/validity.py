@@ -5,7 +5,9 @@ the project decides success.
 
 Verdicts are remembered per process (the last `MEMO_SIZE`), keyed on the exact bytes of the task, the
 payload and the four arrays and on the robot model object: a planner that validated the trajectory it
-returns and the runner that checks it again compute the verdict once.
+returns and the runner that checks it again compute the verdict once. Condition 7 depends on the
+positions alone and is remembered by their bytes too (`first_collision`), which lets a planner reject
+a colliding path before timing it.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ ENDPOINT_ACCELERATION_TOL = 0.1  # rad/s^2
 INTEGRATION_ABS_TOL = 1e-6  # rad
 MEMO_SIZE = 64
 _MEMO: OrderedDict = OrderedDict()
+_COLLISION_MEMO: OrderedDict = OrderedDict()
 
 
 @dataclass(frozen=True)
@@ -135,13 +138,32 @@ class Validator:
                 return _fail(6, f"torque limit joint {j} at {name} ({r:.3f}x)", label)
 
         # 7. collisions at samples and interpolations <= 0.05 rad apart
-        scene = scene or cached_scene(tuple(task.obstacles))
-        dense = densify(q)
-        hit = scene.first_collision(dense)
+        hit = first_collision(task, q) if scene is None else scene.first_collision(densify(q))
         if hit >= 0:
-            pair = scene.colliding_pair(dense[hit])
+            scene = scene or cached_scene(tuple(task.obstacles))
+            pair = scene.colliding_pair(densify(q)[hit])
             return _fail(7, f"collision {pair}", label)
         return Verdict(True, 0, "", label)
+
+
+def first_collision(task: Task, q: np.ndarray) -> int:
+    """SPEC 6.7 for the positions q (N, 7) alone: the index in `densify(q)` of the first configuration
+    in collision with the task's scene or itself, -1 when there is none. Remembered per process (the
+    last MEMO_SIZE) by the obstacles and the exact bytes of q: a uniform time scaling leaves positions
+    unchanged, so a planner can screen a candidate's path before timing it, and the validator's own
+    check of the same positions is then a lookup."""
+    q = np.ascontiguousarray(q, dtype=float)
+    obstacles = tuple(task.obstacles)
+    key = (obstacles, q.shape, q.tobytes())
+    hit = _COLLISION_MEMO.get(key)
+    if hit is None:
+        hit = cached_scene(obstacles).first_collision(densify(q))
+        _COLLISION_MEMO[key] = hit
+        if len(_COLLISION_MEMO) > MEMO_SIZE:
+            _COLLISION_MEMO.popitem(last=False)
+    else:
+        _COLLISION_MEMO.move_to_end(key)
+    return hit
 
 
 def _memo_key(panda, task: Task, payload_kg, arrays) -> tuple | None:

@@ -23,6 +23,8 @@ class DiffusionConfig:
     endpoint_cond: bool = True  # start and goal in the global conditioning
     obstacle_cond: bool = False  # the boxes of the scene too (encodings.scene_features), after start and goal
     down_dims: tuple[int, ...] = (64, 128, 256)
+    blocks: int = 2  # residual blocks per level and in the middle (Chi et al.: 2); at batch 1 on a CPU the
+    # pass costs per layer more than per channel
     kernel_size: int = 5
     n_groups: int = 8
     step_embed_dim: int = 128
@@ -100,19 +102,23 @@ class ConditionalUnet1D(nn.Module):
         e = cfg.step_embed_dim
         self.step_encoder = nn.Sequential(SinusoidalPosEmb(e), nn.Linear(e, 4 * e), nn.Mish(), nn.Linear(4 * e, e))
         pairs = list(zip(dims[:-1], dims[1:]))
-        self.down = nn.ModuleList()
+        nb = cfg.blocks
+        if nb < 1:
+            raise ValueError(f"blocks must be at least 1, got {nb}")
+        self.down = nn.ModuleList()  # per level: its residual blocks, then the downsampling
         for i, (a, b) in enumerate(pairs):
             last = i == len(pairs) - 1
             self.down.append(nn.ModuleList([
-                ConditionalResidualBlock1D(a, b, cd, k, g, film), ConditionalResidualBlock1D(b, b, cd, k, g, film),
+                ConditionalResidualBlock1D(a, b, cd, k, g, film),
+                *(ConditionalResidualBlock1D(b, b, cd, k, g, film) for _ in range(nb - 1)),
                 nn.Conv1d(b, b, 3, 2, 1) if not last else nn.Identity()]))
         mid = dims[-1]
-        self.mid = nn.ModuleList([ConditionalResidualBlock1D(mid, mid, cd, k, g, film),
-                                  ConditionalResidualBlock1D(mid, mid, cd, k, g, film)])
+        self.mid = nn.ModuleList([ConditionalResidualBlock1D(mid, mid, cd, k, g, film) for _ in range(nb)])
         self.up = nn.ModuleList()
         for i, (a, b) in enumerate(reversed(pairs[1:])):
             self.up.append(nn.ModuleList([
-                ConditionalResidualBlock1D(b * 2, a, cd, k, g, film), ConditionalResidualBlock1D(a, a, cd, k, g, film),
+                ConditionalResidualBlock1D(b * 2, a, cd, k, g, film),
+                *(ConditionalResidualBlock1D(a, a, cd, k, g, film) for _ in range(nb - 1)),
                 nn.ConvTranspose1d(a, a, 4, 2, 1)]))
         self.final = nn.Sequential(Conv1dBlock(cfg.down_dims[0], cfg.down_dims[0], k, g),
                                    nn.Conv1d(cfg.down_dims[0], cfg.channels, 1))
@@ -124,15 +130,18 @@ class ConditionalUnet1D(nn.Module):
             timestep = timestep.expand(x.shape[0])
         g = torch.cat([self.step_encoder(timestep), cond], dim=-1)
         skips = []
-        for res1, res2, downsample in self.down:
-            x = res2(res1(x, g), g)
+        for *blocks, downsample in self.down:
+            for block in blocks:
+                x = block(x, g)
             skips.append(x)
             x = downsample(x)
         for block in self.mid:
             x = block(x, g)
-        for res1, res2, upsample in self.up:
+        for *blocks, upsample in self.up:
             x = torch.cat([x, skips.pop()], dim=1)
-            x = upsample(res2(res1(x, g), g))
+            for block in blocks:
+                x = block(x, g)
+            x = upsample(x)
         return self.final(x).transpose(1, 2)
 
 

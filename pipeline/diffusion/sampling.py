@@ -3,9 +3,12 @@
 then the steps that turn a sample into a trajectory a robot can execute:
 
 1. projection onto the integration and boundary constraints (`core.projection`), in normalized time,
-   with the derivatives re-derived from the projected positions and projected again;
+   with the derivatives re-derived from the projected positions and projected again (paths pushed
+   past a joint limit clipped and derived again);
 2. a static-torque repair of the paths that cannot hold the payload at rest somewhere inside;
-3. one uniform time scaling: the duration is the model's own (its log-duration channel) unless
+3. a collision screen of the path (SPEC 6.7 on the positions, which the time scaling leaves alone;
+   remembered, so the validator does not repeat it);
+4. one uniform time scaling: the duration is the model's own (its log-duration channel) unless
    velocity, acceleration or torque at the target payload need more (`core.retime.minimal_duration`).
 
 `DiffusionPlanner.plan` escalates, cheapest first: single-sample unguided tries with few steps, then
@@ -30,12 +33,13 @@ from pipeline.core.retime import minimal_duration
 from pipeline.core.robot import Q_MAX, Q_MIN, TAU_MAX
 from pipeline.core.spheres import TorchPanda, boxes_tensor, collision_cost
 from pipeline.core.tasks import Task
-from pipeline.core.validity import Validator
+from pipeline.core.validity import Validator, first_collision
 from pipeline.diffusion.checkpoint import load_checkpoint
 from pipeline.diffusion.encodings import base_encoding, inference_encoding, normalize, scene_features
 from pipeline.planners.base import PlanOutcome, Planner, Trajectory, endpoint_payload_failure
 
 DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models"
+STATIC_TORQUE_FAILURE = "static torque above the limit along the sampled path"
 REPAIR_LIMIT_SCALE = 0.97  # the static-torque repair works on the excess above this fraction of the limits
 
 
@@ -56,8 +60,14 @@ class SamplerConfig:
     scheduler: str = "ddim"  # ddim | ddpm
     steps: int | None = None  # steps of the best-of-K batches: default 5 for DDIM, 25 for DDPM (the paper's)
     first_steps: int | None = None  # steps of the first single-sample tries: default 1 for DDIM (latency), DDPM as `steps`
-    timestep_spacing: str = "trailing"  # diffusers: "trailing" starts every schedule at the last (pure-noise)
-    # training step; "leading" starts 5 DDIM steps at t=80 and a 1-step schedule at t=0 (no denoising at all)
+    timestep_spacing: str = "trailing"  # diffusers' spacing of the batches' schedule: "trailing" starts it at
+    # the last training step t=99, "leading" 5 DDIM steps at t=80
+    first_start: int | None = None  # timestep the first tries' schedule starts at: default 30 for DDIM,
+    # -1 = the spacing's own (DDPM's default: its 25 ancestral steps start near the end).
+    # The pure noise they start from is denoised as if it were x_t at this step. At t=99 (alpha_bar 2.4e-7)
+    # epsilon prediction gives x0 = (x - sqrt(1 - alpha_bar) eps) / sqrt(alpha_bar): any error in eps is
+    # amplified 2,000x and the clipped sample is noise; first samples valid at 3 kg / 6 kg measured at
+    # t = 99, 60, 40, 30, 20: 65.1 / 50.9, 76.0, 79.4 / 73.1, 81.0 / 74.5, 80.1 % (benchmarks/first_try.py)
     candidates: int = 8  # K samples per batch (best-of-K)
     batches: int = 8  # batches of K tried before giving up (within the time budget)
     first_batch: int = 1  # size of the first tries: single samples, at batch-1 latency (0 = skip them)
@@ -73,7 +83,9 @@ class SamplerConfig:
     limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
     project: bool = True
     rederive: bool = True  # after the projection, derivatives from the projected positions, projected again
+    limit_passes: int = 3  # then paths past a position limit clipped and derived again, at most this often
     retime: bool = True
+    screen_collisions: bool = True  # check each candidate's path for collisions before timing it
     seed: int = 0
     jit: bool = True  # run the network as a frozen TorchScript trace (one per batch size): 1.2 ms against 2.3 ms eager
     mkldnn: bool = False  # oneDNN convolutions: measured slower at these sizes (batch 8: 11.8 ms a pass against
@@ -86,6 +98,12 @@ class SamplerConfig:
     @property
     def n_first_steps(self) -> int:
         return self.first_steps or (1 if self.scheduler == "ddim" else self.n_steps)
+
+    @property
+    def first_start_step(self) -> int | None:
+        if self.first_start is None:
+            return 30 if self.scheduler == "ddim" else None
+        return None if self.first_start < 0 else self.first_start
 
 
 class DiffusionPlanner(Planner):
@@ -106,8 +124,9 @@ class DiffusionPlanner(Planner):
         kw = dict(num_train_timesteps=self.mcfg.num_train_timesteps, beta_schedule=self.mcfg.beta_schedule,
                   prediction_type="epsilon", clip_sample=True, timestep_spacing=self.cfg.timestep_spacing)
         make = DDIMScheduler if self.cfg.scheduler == "ddim" else DDPMScheduler
-        self.scheduler, self.first_scheduler = make(**kw), make(**kw)  # batches; first tries (fewer steps)
+        self.scheduler = make(**kw)  # the batches
         self.scheduler.set_timesteps(self.cfg.n_steps)
+        self.first_scheduler = make(**{**kw, **self._starting_at(self.cfg.first_start_step, self.cfg.n_first_steps)})
         self.first_scheduler.set_timesteps(self.cfg.n_first_steps)
         self.dynamics = PayloadDynamics()
         self.validator = Validator(self.dynamics)
@@ -117,15 +136,29 @@ class DiffusionPlanner(Planner):
         self._torch_dyn = None
         self.generator = torch.Generator().manual_seed(self.cfg.seed)
         self._nets: dict[int, torch.nn.Module] = {}
+        self._payload_codes: dict[float, torch.Tensor] = {}
         n = self.mcfg.horizon
         self.n = n
         lo, hi = self.norm.lo, self.norm.hi
         self._zero_n = torch.tensor(2.0 * (0.0 - lo[7:21]) / (hi[7:21] - lo[7:21]) - 1.0, dtype=torch.float32)
         self._qlo_n = torch.tensor(self.norm.normalize_q(Q_MIN), dtype=torch.float32)
         self._qhi_n = torch.tensor(self.norm.normalize_q(Q_MAX), dtype=torch.float32)
+        self._end_rows = torch.tensor([0, n - 1])
         self._q_scale = torch.tensor(0.5 * (hi[:7] - lo[:7]), dtype=torch.float32)
         # typical magnitudes of q, q', q'' for the projection weights
         self._scales = tuple(float(np.mean(0.5 * (hi[a:b] - lo[a:b]))) for a, b in ((0, 7), (7, 14), (14, 21)))
+
+    def _starting_at(self, start: int | None, steps: int) -> dict:
+        """Scheduler settings whose `steps`-step schedule starts at timestep `start`: diffusers' leading
+        spacing (t = k * T // steps) shifted by `steps_offset`."""
+        if start is None:
+            return {}
+        ratio = self.mcfg.num_train_timesteps // steps
+        offset = start - (steps - 1) * ratio
+        if not 0 <= offset or not start < self.mcfg.num_train_timesteps:
+            raise ValueError(f"a {steps}-step schedule cannot start at timestep {start} "
+                             f"(needs {(steps - 1) * ratio} <= start < {self.mcfg.num_train_timesteps})")
+        return {"timestep_spacing": "leading", "steps_offset": offset}
 
     def prepare(self) -> None:
         torch.set_num_threads(1)  # one intra-op thread: latency is per-op overhead, and it never oversubscribes
@@ -152,17 +185,22 @@ class DiffusionPlanner(Planner):
         return self._nets[k]
 
     # ------------------------------------------------------------------ sampling
-    def _inpaint(self, x: torch.Tensor, start_n: torch.Tensor, goal_n: torch.Tensor) -> torch.Tensor:
-        x[:, 0, :7], x[:, -1, :7] = start_n, goal_n
-        x[:, 0, 7:21], x[:, -1, 7:21] = self._zero_n, self._zero_n
-        x[:, :, :7] = torch.maximum(torch.minimum(x[:, :, :7], self._qhi_n), self._qlo_n)
+    def _inpaint(self, x: torch.Tensor, ends: torch.Tensor) -> torch.Tensor:
+        """In place: start and goal at rest at both ends (`ends`: (2, 21) normalized q, q', q''), then
+        every position clamped to the joint limits."""
+        x[:, self._end_rows, :21] = ends
+        x[:, :, :7].clamp_(self._qlo_n, self._qhi_n)
         return x
 
     def _conditioning(self, task: Task) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Normalized start and goal (7,) and the network's conditioning vector (D,) of a task."""
         start_n = torch.tensor(self.norm.normalize_q(task.start), dtype=torch.float32)
         goal_n = torch.tensor(self.norm.normalize_q(task.goal), dtype=torch.float32)
-        enc = torch.tensor(normalize(inference_encoding(self.encoding, task.payload_kg)), dtype=torch.float32)
+        m = float(task.payload_kg)
+        enc = self._payload_codes.get(m)
+        if enc is None:  # the encoding of a payload, kept (a handful of payloads per run)
+            enc = torch.tensor(normalize(inference_encoding(self.encoding, m)), dtype=torch.float32)
+            self._payload_codes = {**dict(list(self._payload_codes.items())[-31:]), m: enc}
         cond = enc if not self.mcfg.endpoint_cond else torch.cat([enc, start_n, goal_n])
         if self.mcfg.obstacle_cond:
             cond = torch.cat([cond, torch.tensor(scene_features(task.obstacles), dtype=torch.float32)])
@@ -173,8 +211,9 @@ class DiffusionPlanner(Planner):
                  conditioning: tuple | None = None) -> np.ndarray:
         start_n, goal_n, cond = conditioning or self._conditioning(task)
         cond = cond.expand(k, -1).contiguous()  # a stride-0 batch costs the frozen network 0.3 ms a pass
+        ends = torch.stack([torch.cat([start_n, self._zero_n]), torch.cat([goal_n, self._zero_n])])
         x = torch.randn((k, self.n, self.mcfg.channels), generator=self.generator)
-        x = self._inpaint(x, start_n, goal_n)
+        x = self._inpaint(x, ends)
         boxes = boxes_tensor(list(task.obstacles)) if guide and self.cfg.guidance_beta > 0 else None
         net = self._net(k)
         scheduler = self.first_scheduler if first else self.scheduler
@@ -186,7 +225,7 @@ class DiffusionPlanner(Planner):
                 x = self._guide(x, boxes)
             if self.cfg.torque_beta > 0:
                 x = self._guide_torque(x, task.payload_kg)
-            x = self._inpaint(x, start_n, goal_n)
+            x = self._inpaint(x, ends)
         return self.norm.unnormalize(x.numpy().astype(np.float64))
 
     def _guide(self, x: torch.Tensor, boxes) -> torch.Tensor:
@@ -258,15 +297,22 @@ class DiffusionPlanner(Planner):
             q = np.clip(q - self.cfg.repair_step_rad * grad / scale, Q_MIN, Q_MAX)
         return q
 
-    def to_trajectories(self, task: Task, raw: np.ndarray) -> Iterator[Trajectory | None]:
-        """The candidates of a sampled batch as trajectories, in order: projection and the repair run on
-        the whole batch at once, the time scaling of each candidate only when the caller reaches it."""
+    def to_trajectories(self, task: Task, raw: np.ndarray) -> Iterator[Trajectory | str]:
+        """The candidates of a sampled batch as trajectories, in order, or why a candidate was dropped:
+        projection and the repair run on the whole batch at once; each candidate's path is screened for
+        collisions (SPEC 6.7, remembered for the validator) and timed only when the caller reaches it."""
         q, dq, ddq, log_t = raw[..., :7], raw[..., 7:14], raw[..., 14:21], raw[..., 21]
         durations = np.exp(np.mean(log_t, axis=-1))
         if self.cfg.project:
             q, dq, ddq = project_profile(q, dq, ddq, task.start, task.goal, self._scales)
             if self.cfg.rederive:
                 q, dq, ddq = self._rederived(task, q)
+                for _ in range(self.cfg.limit_passes):  # paths the projection pushed past a joint limit:
+                    out = np.flatnonzero(((q < Q_MIN) | (q > Q_MAX)).any(axis=(1, 2)))  # clip, derive again
+                    if len(out) == 0:
+                        break
+                    q, dq, ddq = q.copy(), dq.copy(), ddq.copy()
+                    q[out], dq[out], ddq[out] = self._rederived(task, np.clip(q[out], Q_MIN, Q_MAX))
         if self.cfg.repair_steps:
             q, dq, ddq = self._repaired_profiles(task, q, dq, ddq)
         return (self._timed(task, q[i], dq[i], ddq[i], durations[i]) for i in range(len(q)))
@@ -300,14 +346,17 @@ class DiffusionPlanner(Planner):
         dq = np.gradient(q, h, axis=1)
         return project_profile(q, dq, np.gradient(dq, h, axis=1), task.start, task.goal, self._scales)
 
-    def _timed(self, task: Task, q, dq, ddq, duration: float) -> Trajectory | None:
+    def _timed(self, task: Task, q, dq, ddq, duration: float) -> Trajectory | str:
         """One profile in normalized time -> a trajectory: the model's duration unless the limits at
-        the target payload need longer (`retime`); None if even rest violates the torque limits."""
+        the target payload need longer (`retime`). Instead the reason when its path collides (checked
+        first: a time scaling cannot change that) or even rest violates the torque limits."""
+        if self.cfg.screen_collisions and first_collision(task, q) >= 0:
+            return "SPEC 6.7: collision along the sampled path"
         dur = float(duration)
         if self.cfg.retime:
             t_min = minimal_duration(q, dq, ddq, task.payload_kg, self.dynamics, self.cfg.limit_scale)
             if not np.isfinite(t_min):
-                return None
+                return STATIC_TORQUE_FAILURE
             dur = max(dur, t_min)
         t = np.linspace(0.0, dur, self.n)
         return Trajectory(t, q, dq / dur, ddq / dur**2)
@@ -327,8 +376,8 @@ class DiffusionPlanner(Planner):
             guide = not is_first or self.cfg.first_guidance
             for traj in self.to_trajectories(task, self._denoise(task, size, guide, is_first, conditioning)):
                 tried += 1
-                if traj is None:
-                    last = "static torque above the limit along the sampled path"
+                if isinstance(traj, str):
+                    last = traj
                     continue
                 verdict = self.validator.check(task, traj.t, traj.q, traj.qd, traj.qdd)
                 if verdict.valid:
