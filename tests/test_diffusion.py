@@ -275,3 +275,19 @@ def test_paths_past_a_position_limit_are_clipped_and_derived_again(overfit):
     for tr in trajs:
         v = validator.check(task, tr.t, tr.q, tr.qd, tr.qdd)
         assert v.valid or v.condition >= 6, v
+
+
+def test_onednn_setting_is_scoped_to_the_network(overfit):
+    """The sampler turns oneDNN convolutions off around its network passes only: the process-wide
+    setting is what it was before, after sampling with either choice."""
+    from pipeline.core.tasks import Task
+    from pipeline.task_sampler import TABLE
+
+    root, _ = overfit
+    arrays = load_arrays(root / "ds")
+    task = Task("x", arrays["start"][0], arrays["goal"][0], 2.0, [TABLE])
+    before = torch.backends.mkldnn.enabled
+    for choice in (False, True):
+        raw = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(mkldnn=choice))._denoise(task, 2)
+        assert raw.shape[0] == 2 and np.all(np.isfinite(raw))
+        assert torch.backends.mkldnn.enabled == before
