@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from pipeline.core.robot import TAU_MAX, Panda, friction_torque, load_panda
+from pipeline.core.robot import TAU_MAX, Panda, friction_torque, load_panda, with_tcp_point_mass
 
 RELATIVE_SLACK = 1e-3  # SPEC 6.3: relative slack on velocity, acceleration and torque limits
 POOL_CACHE = 8  # payload-specific model pools kept per PayloadDynamics
@@ -56,10 +56,7 @@ class PayloadDynamics:
         m = float(payload_kg)
         pool = self._payload_pools.pop(m, None)
         if pool is None:
-            model = pin.Model(self.panda.model)
-            tcp = model.frames[self.panda.tcp_frame_id]
-            model.appendBodyToJoint(tcp.parentJoint, pin.Inertia(m, np.zeros(3), np.zeros((3, 3))), tcp.placement)
-            pool = pin.ModelPool(model, self._pool_size)
+            pool = pin.ModelPool(with_tcp_point_mass(self.panda.model, self.panda.tcp_frame_id, m), self._pool_size)
         self._payload_pools[m] = pool  # most recent last
         while len(self._payload_pools) > POOL_CACHE:
             self._payload_pools.pop(next(iter(self._payload_pools)))

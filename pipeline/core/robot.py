@@ -61,6 +61,14 @@ def _srdf_default_q(full_model: pin.Model, srdf_path: str) -> np.ndarray:
     return np.array(full_model.referenceConfigurations["default"], dtype=float)
 
 
+def with_tcp_point_mass(model: pin.Model, tcp_frame_id: int, mass_kg: float) -> pin.Model:
+    """A copy of `model` carrying a point mass of `mass_kg` at the TCP frame (SPEC section 2's payload)."""
+    out = pin.Model(model)
+    tcp = out.frames[tcp_frame_id]
+    out.appendBodyToJoint(tcp.parentJoint, pin.Inertia(float(mass_kg), np.zeros(3), np.zeros((3, 3))), tcp.placement)
+    return out
+
+
 @functools.lru_cache(maxsize=1)
 def load_panda() -> Panda:
     """Load the Panda of SPEC section 1 (cached per process)."""
@@ -80,11 +88,7 @@ def load_panda() -> Panda:
     pin.removeCollisionPairs(model, collision_model, srdf_path)
 
     tcp_frame_id = model.getFrameId(TCP_FRAME)
-    tcp_frame = model.frames[tcp_frame_id]
-    model_unit_payload = pin.Model(model)
-    model_unit_payload.appendBodyToJoint(
-        tcp_frame.parentJoint, pin.Inertia(1.0, np.zeros(3), np.zeros((3, 3))), tcp_frame.placement
-    )
+    model_unit_payload = with_tcp_point_mass(model, tcp_frame_id, 1.0)
     default_q = np.array(q_ref[:NDOF])
     return Panda(
         model=model,

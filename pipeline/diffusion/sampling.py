@@ -18,6 +18,7 @@ guided best-of-K batches; every candidate is validated and the first valid one r
 from __future__ import annotations
 
 import contextlib
+import functools
 import time
 import warnings
 from collections.abc import Iterator
@@ -53,6 +54,12 @@ def _mkldnn(enabled: bool):
         yield
     finally:
         torch.backends.mkldnn.enabled = before
+
+
+@functools.lru_cache(maxsize=32)
+def _payload_code(encoding: str, payload_kg: float) -> torch.Tensor:
+    """The network's normalized payload encoding (a handful of payloads per run; never written to)."""
+    return torch.tensor(normalize(inference_encoding(encoding, payload_kg)), dtype=torch.float32)
 
 
 @dataclass
@@ -136,7 +143,6 @@ class DiffusionPlanner(Planner):
         self._torch_dyn = None
         self.generator = torch.Generator().manual_seed(self.cfg.seed)
         self._nets: dict[int, torch.nn.Module] = {}
-        self._payload_codes: dict[float, torch.Tensor] = {}
         n = self.mcfg.horizon
         self.n = n
         lo, hi = self.norm.lo, self.norm.hi
@@ -196,11 +202,7 @@ class DiffusionPlanner(Planner):
         """Normalized start and goal (7,) and the network's conditioning vector (D,) of a task."""
         start_n = torch.tensor(self.norm.normalize_q(task.start), dtype=torch.float32)
         goal_n = torch.tensor(self.norm.normalize_q(task.goal), dtype=torch.float32)
-        m = float(task.payload_kg)
-        enc = self._payload_codes.get(m)
-        if enc is None:  # the encoding of a payload, kept (a handful of payloads per run)
-            enc = torch.tensor(normalize(inference_encoding(self.encoding, m)), dtype=torch.float32)
-            self._payload_codes = {**dict(list(self._payload_codes.items())[-31:]), m: enc}
+        enc = _payload_code(self.encoding, float(task.payload_kg))
         cond = enc if not self.mcfg.endpoint_cond else torch.cat([enc, start_n, goal_n])
         if self.mcfg.obstacle_cond:
             cond = torch.cat([cond, torch.tensor(scene_features(task.obstacles), dtype=torch.float32)])
