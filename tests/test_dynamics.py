@@ -132,6 +132,22 @@ def test_payload_term_at_rest_is_static_gravity(dynamics):
         np.testing.assert_allclose(tau0[i], pin.computeGeneralizedGravity(panda.model, data, qi), atol=1e-10)
 
 
+@pytest.mark.parametrize("payload_kg", [0.0, 6.0, 9.0])
+def test_static_torque_gradient_matches_pinocchio_derivatives(dynamics, payload_kg):
+    """The repair's batched gradient J(q)^T w of the static torque equals Pinocchio's analytic gravity
+    derivatives of the arm carrying the payload (tau0 + m b at rest), to 1e-6 relative."""
+    panda = load_panda()
+    q = random_states(25, seed=11)[0]
+    w = np.random.default_rng(12).normal(size=q.shape) * np.array([1e-3, 1e-2, 1.0, 0.0, 1e2, 1e-1, 1.0])
+    grad = dynamics.static_torque_gradient(q, w, payload_kg)
+    d_arm, d_unit = panda.model.createData(), panda.model_unit_payload.createData()
+    for i, qi in enumerate(q):
+        j_arm = pin.computeGeneralizedGravityDerivatives(panda.model, d_arm, qi)
+        j_unit = pin.computeGeneralizedGravityDerivatives(panda.model_unit_payload, d_unit, qi)
+        expected = w[i] @ ((1.0 - payload_kg) * j_arm + payload_kg * j_unit)
+        np.testing.assert_allclose(grad[i], expected, rtol=0, atol=1e-6 * np.abs(expected).max())
+
+
 def test_payload_inertial_forces_count(dynamics):
     """b depends on qdd (the full model, not the static wrench only)."""
     q, qd, qdd = random_states(10, seed=5)

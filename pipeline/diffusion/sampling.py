@@ -137,8 +137,6 @@ class DiffusionPlanner(Planner):
         self.first_scheduler.set_timesteps(self.cfg.n_first_steps)
         self.dynamics = PayloadDynamics()
         self.validator = Validator(self.dynamics)
-        panda = self.dynamics.panda
-        self._gravity_data = (panda.model.createData(), panda.model_unit_payload.createData())  # repair derivatives
         self.torch_panda = TorchPanda(torch.float32)
         self._torch_dyn = None
         self.generator = torch.Generator().manual_seed(self.cfg.seed)
@@ -268,35 +266,36 @@ class DiffusionPlanner(Planner):
         return x - self.cfg.torque_beta * grad.clamp(-10.0, 10.0)
 
     # ------------------------------------------------------------------ to trajectories
-    def _repair(self, q: np.ndarray, task: Task) -> np.ndarray:
+    def _repair(self, q: np.ndarray, task: Task, tau: np.ndarray | None = None) -> np.ndarray:
         """Move the interior of each sampled path (B, N, 7) down the gradient of its static torque
         excess (gravity and payload at rest above REPAIR_LIMIT_SCALE x the limits), a bounded step at a
         time, until none is left: a path that cannot hold the payload at rest cannot be made valid by slowing down.
         (The same with the sphere-model obstacle penetration added made results worse: 26/30 against
         29/30 valid at 3 kg, by pushing paths into self-collision, which the spheres do not model; as
         a second chance for colliding candidates only, it cost seconds and rescued none.)"""
-        import pinocchio as pin
-
-        panda = self.dynamics.panda
-        d_arm, d_unit = self._gravity_data
         m = float(task.payload_kg)
         q = np.array(q, dtype=float)
-        for _ in range(self.cfg.repair_steps):
-            tau, excess = self._static_excess(q, m)
-            flat, tau, excess = q.reshape(-1, 7), tau.reshape(-1, 7), excess.reshape(-1, 7)
+        flat = q.reshape(-1, 7)
+        tau = self._static_torque(flat, m) if tau is None else np.array(tau, dtype=float).reshape(-1, 7)
+        inside = np.ones(q.shape[:2], dtype=bool)
+        inside[:, [0, -1]] = False  # the task fixes the endpoints
+        inside = inside.reshape(-1, 1)
+        for step in range(self.cfg.repair_steps):
+            excess = np.maximum(np.abs(tau) - REPAIR_LIMIT_SCALE * TAU_MAX, 0.0) * inside
             rows = np.flatnonzero(excess.any(axis=1))
             if len(rows) == 0:
                 break
-            # d/dq of sum_j (excess_j / tau_max_j)^2 with Pinocchio's analytic gravity derivatives
+            # d/dq of sum_j (excess_j / tau_max_j)^2: the static torque's Jacobian applied to the weights
             grad = np.zeros_like(flat)
-            weight = 2.0 * excess * np.sign(tau) / TAU_MAX**2
-            for r in rows:
-                j_arm = np.array(pin.computeGeneralizedGravityDerivatives(panda.model, d_arm, flat[r]))
-                j_unit = np.array(pin.computeGeneralizedGravityDerivatives(panda.model_unit_payload, d_unit, flat[r]))
-                grad[r] = weight[r] @ ((1.0 - m) * j_arm + m * j_unit)
+            weight = 2.0 * excess[rows] * np.sign(tau[rows]) / TAU_MAX**2
+            grad[rows] = self.dynamics.static_torque_gradient(flat[rows], weight, m)
             grad = grad.reshape(q.shape)
             scale = np.maximum(np.abs(grad).max(axis=(1, 2), keepdims=True), 1e-12)
-            q = np.clip(q - self.cfg.repair_step_rad * grad / scale, Q_MIN, Q_MAX)
+            moved_q = np.clip(q - self.cfg.repair_step_rad * grad / scale, Q_MIN, Q_MAX)
+            moved = np.flatnonzero((moved_q != q).reshape(-1, 7).any(axis=1))
+            q, flat = moved_q, moved_q.reshape(-1, 7)
+            if step + 1 < self.cfg.repair_steps:  # only the states that moved change their torque
+                tau[moved] = self._static_torque(flat[moved], m)
         return q
 
     def to_trajectories(self, task: Task, raw: np.ndarray) -> Iterator[Trajectory | str]:
@@ -322,23 +321,20 @@ class DiffusionPlanner(Planner):
     def _repaired_profiles(self, task: Task, q, dq, ddq):
         """Repair only the candidates whose static torque exceeds REPAIR_LIMIT_SCALE x the limits inside
         (one batched Pinocchio RNEA decides; most candidates at moderate payloads skip the repair)."""
-        _, excess = self._static_excess(q, task.payload_kg)
+        tau = self._static_torque(q.reshape(-1, 7), task.payload_kg).reshape(q.shape)
+        excess = np.abs(tau[:, 1:-1]) > REPAIR_LIMIT_SCALE * TAU_MAX  # the task fixes the endpoints
         rows = np.flatnonzero(excess.any(axis=(1, 2)))
         if len(rows) == 0:
             return q, dq, ddq
         q, dq, ddq = q.copy(), dq.copy(), ddq.copy()
-        q[rows], dq[rows], ddq[rows] = self._rederived(task, self._repair(q[rows], task))
+        q[rows], dq[rows], ddq[rows] = self._rederived(task, self._repair(q[rows], task, tau[rows]))
         return q, dq, ddq
 
-    def _static_excess(self, q: np.ndarray, payload_kg: float) -> tuple[np.ndarray, np.ndarray]:
-        """Static torque (gravity and payload at rest) of the paths q (B, N, 7) in one batched RNEA,
-        and its excess above REPAIR_LIMIT_SCALE x the limits, zero at the endpoints (the task fixes them)."""
-        flat = q.reshape(-1, 7)
-        zero = np.zeros_like(flat)
-        tau = self.dynamics.torque(flat, zero, zero, payload_kg).reshape(q.shape)
-        excess = np.maximum(np.abs(tau) - REPAIR_LIMIT_SCALE * TAU_MAX, 0.0)
-        excess[:, [0, -1]] = 0.0
-        return tau, excess
+    def _static_torque(self, q: np.ndarray, payload_kg: float) -> np.ndarray:
+        """Static torque (gravity and payload at rest; friction is zero at rest) of states q (N, 7)
+        in one batched RNEA."""
+        zero = np.zeros_like(q)
+        return self.dynamics.rigid_body_torque(q, zero, zero, payload_kg)
 
     def _rederived(self, task: Task, q):
         """Velocities and accelerations of the paths q (B, N, 7) by central differences, projected
