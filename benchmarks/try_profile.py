@@ -4,10 +4,12 @@ per task, its own calls timed (wall clock, medians over the tasks and repeats).
     python benchmarks/try_profile.py [--tasks reports/eval/tasks.json] [--n 100] [--payload 3]
                                      [--checkpoint models/one-hot.pt] [--repeats 3]
 
-Parts: the network pass, the whole denoising call (pass + diffusers' DDIM step + inpainting + noise),
-the re-derivation, the repair check, the collision screen + time scaling of the candidate, and the
-validator's own work on it (its collision check is then remembered); `total` is the runner's
-plan_time_s. torch runs with one intra-op thread; run it on an otherwise idle machine.
+Parts: the endpoint payload check, the network pass, the whole denoising call (pass + diffusers' DDIM
+step + inpainting + noise), the re-derivation, the repair check (and repair), the collision screen
+and the time scaling of the candidate, and the validator's own work on it (its collision check is
+then remembered); `total` is the runner's plan_time_s. Medians per call over all tasks, and the
+parts summed per task over the tasks whose first sample was valid (`first valid: ...`), which set
+the median planning time. torch runs with one intra-op thread; run it on an otherwise idle machine.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ def main() -> None:
 
     import pipeline.core.validity as validity
     from pipeline.core.tasks import load_tasks
+    import pipeline.diffusion.sampling as sampling
     from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig
     from pipeline.planners.base import run_task
 
@@ -59,26 +62,34 @@ def main() -> None:
         return out
 
     planner._nets[1] = network
+    timed(sampling, "endpoint_payload_failure", "endpoint check")
+    timed(sampling, "first_collision", "collision screen")
+    timed(sampling, "minimal_duration", "time scaling")
     timed(planner, "_denoise", "denoising call")
     timed(planner, "_rederived", "re-derivation")
     timed(planner, "_repaired_profiles", "repair check")
-    timed(planner, "_timed", "collision screen + time scaling")
     timed(planner.validator, "_check", "validation")
     validator = validity.Validator(planner.dynamics)
     tasks = [t.with_payload(args.payload) for t in load_tasks(args.tasks)[: args.n]]
     run_task(planner, tasks[0], validator)
     times.clear()
-    total, valid = [], 0
+    total, valid, per_task = [], 0, {}
     for _ in range(args.repeats):
         for task in tasks:
             validity._MEMO.clear()
             validity._COLLISION_MEMO.clear()
+            counts = {k: len(v) for k, v in times.items()}
             row = run_task(planner, task, validator)
             total.append(row["plan_time_s"])
             valid += row["success"]
+            if row["success"]:  # one sample, valid: the parts of this task's planning time
+                for k, v in times.items():
+                    per_task.setdefault(k, []).append(sum(v[counts.get(k, 0):]))
+                per_task.setdefault("total", []).append(row["plan_time_s"])
     report = {k: round(float(np.median(v)) * 1e3, 3) for k, v in times.items()}
     report["total"] = round(float(np.median(total)) * 1e3, 3)
     report["first sample valid"] = f"{valid} of {len(total)}"
+    report["first valid: parts per task"] = {k: round(float(np.median(v)) * 1e3, 3) for k, v in per_task.items()}
     print(json.dumps({"payload_kg": args.payload, "median_ms": report}, indent=1))
 
 

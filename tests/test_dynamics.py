@@ -140,6 +140,9 @@ def test_static_torque_gradient_matches_pinocchio_derivatives(dynamics, payload_
     q = random_states(25, seed=11)[0]
     w = np.random.default_rng(12).normal(size=q.shape) * np.array([1e-3, 1e-2, 1.0, 0.0, 1e2, 1e-1, 1.0])
     grad = dynamics.static_torque_gradient(q, w, payload_kg)
+    z = np.zeros_like(q)
+    given = dynamics.static_torque_gradient(q, w, payload_kg, dynamics.torque(q, z, z, payload_kg))
+    np.testing.assert_array_equal(given, grad)  # the static torque passed in or computed: the same
     d_arm, d_unit = panda.model.createData(), panda.model_unit_payload.createData()
     for i, qi in enumerate(q):
         j_arm = pin.computeGeneralizedGravityDerivatives(panda.model, d_arm, qi)

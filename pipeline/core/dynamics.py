@@ -52,18 +52,20 @@ class PayloadDynamics:
         return self.rigid_body_torque(q, qd, qdd, payload_kg) + friction_torque(np.atleast_2d(qd))
 
     def static_torque_gradient(self, q: np.ndarray, w: np.ndarray, payload_kg: float,
-                               step_rad: float = 1e-5) -> np.ndarray:
+                               static: np.ndarray | None = None, step_rad: float = 1e-7) -> np.ndarray:
         """grad_q (w . g(q)) for states q (N, 7) and weights w (N, 7), with g the static torque
         (gravity and payload at rest): (N, 7). g is the gradient of the potential energy, so its
-        Jacobian is symmetric and grad = J(q) w is the derivative of g along w, taken by central
-        differences in one batched RNEA (steps of at most `step_rad` per joint) instead of one
-        Jacobian per state."""
+        Jacobian is symmetric and grad = J(q) w is the derivative of g along w: a forward difference
+        (steps of `step_rad` on the largest weight; 3e-7 relative to Pinocchio's analytic derivatives)
+        in one batched RNEA, from `static` = g(q) when the caller has it, instead of one Jacobian per
+        state."""
         q = np.atleast_2d(np.asarray(q, dtype=float))
         w = np.atleast_2d(np.asarray(w, dtype=float))
         eps = step_rad / np.maximum(np.abs(w).max(axis=1, keepdims=True), 1e-300)
-        both = np.concatenate([q + eps * w, q - eps * w])
-        g = self.rigid_body_torque(both, np.zeros_like(both), np.zeros_like(both), payload_kg)
-        return (g[: len(q)] - g[len(q):]) / (2.0 * eps)
+        states = q + eps * w if static is not None else np.concatenate([q + eps * w, q])
+        g = self.rigid_body_torque(states, np.zeros_like(states), np.zeros_like(states), payload_kg)
+        base = np.atleast_2d(static) if static is not None else g[len(q):]
+        return (g[: len(q)] - base) / eps
 
     def payload_pool(self, payload_kg: float) -> pin.ModelPool:
         """Model pool of the arm with a `payload_kg` point mass at the TCP (the last POOL_CACHE kept)."""

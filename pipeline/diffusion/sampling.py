@@ -86,7 +86,7 @@ class SamplerConfig:
     torque_beta: float = 0.0  # torque-guidance step (0 = off): pushes samples inside the torque limits
     torque_static_only: bool = True  # guide on the static (gravity + payload) torque only
     repair_steps: int = 30  # gradient steps on the sampled path's static torque excess (0 = off)
-    repair_step_rad: float = 0.02  # largest joint change per repair step
+    repair_step_rad: float = 0.1  # largest joint change per repair step (0.02: the same success, 9 kg successes 6.3 ms against 4.4)
     limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
     project: bool = True
     rederive: bool = True  # after the projection, derivatives from the projected positions, projected again
@@ -288,7 +288,7 @@ class DiffusionPlanner(Planner):
             # d/dq of sum_j (excess_j / tau_max_j)^2: the static torque's Jacobian applied to the weights
             grad = np.zeros_like(flat)
             weight = 2.0 * excess[rows] * np.sign(tau[rows]) / TAU_MAX**2
-            grad[rows] = self.dynamics.static_torque_gradient(flat[rows], weight, m)
+            grad[rows] = self.dynamics.static_torque_gradient(flat[rows], weight, m, tau[rows])
             grad = grad.reshape(q.shape)
             scale = np.maximum(np.abs(grad).max(axis=(1, 2), keepdims=True), 1e-12)
             moved_q = np.clip(q - self.cfg.repair_step_rad * grad / scale, Q_MIN, Q_MAX)
