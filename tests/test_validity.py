@@ -90,6 +90,23 @@ def test_reference_vector_label(validator, spec_tasks, row):
     assert v.max_payload_kg == pytest.approx(row["max_payload_kg"], rel=1e-6, abs=0.0)
 
 
+def test_label_is_computed_when_read(validator, spec_tasks, monkeypatch):
+    """A check at a payload defers the label (planning needs only the verdict); read, it is the label
+    the check at the label computes."""
+    import pipeline.core.validity as validity
+
+    row = next(r for r in ROWS if r["valid"])
+    task, arrays = spec_tasks[row["task_id"]], [np.array(row[k], dtype=float) for k in ("t", "q", "qd", "qdd")]
+    validity._MEMO.clear()
+    calls = []
+    real = validity.max_supported_payload
+    monkeypatch.setattr(validity, "max_supported_payload", lambda *a: calls.append(1) or real(*a))
+    v = validator.check(task, *arrays)
+    assert v.valid and calls == []
+    assert v.max_payload_kg == validator.check(task, *arrays, payload_kg="label").max_payload_kg
+    assert v.max_payload_kg == v.max_payload_kg and len(calls) == 2  # once per verdict, then remembered
+
+
 def test_reference_vectors_cover_every_condition():
     # guards the parametrized tests above against a silently shrunken data set
     assert {r["failed_condition"] for r in ROWS} == {0, 1, 2, 3, 4, 5, 6, 7}

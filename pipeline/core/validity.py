@@ -12,9 +12,11 @@ a colliding path before timing it.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 from collections import OrderedDict
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -37,13 +39,20 @@ class Verdict:
     valid: bool
     condition: int  # 0 when valid, else the SPEC 6 item that failed first
     reason: str
-    max_payload_kg: float | None = None  # exact label when conditions 1 passed
+    label: float | None | Callable[[], float] = field(default=None, repr=False, compare=False)
 
     def __bool__(self) -> bool:
         return self.valid
 
+    @functools.cached_property
+    def max_payload_kg(self) -> float | None:
+        """The trajectory's exact maximum supported payload (SPEC section 2) when its states are finite,
+        else None. A check at a given payload defers it (`label` is then the function that computes
+        it, on first read): the verdict itself needs only the torque at that payload."""
+        return float(self.label()) if callable(self.label) else self.label
 
-def _fail(condition: int, reason: str, label: float | None = None) -> Verdict:
+
+def _fail(condition: int, reason: str, label: float | None | Callable[[], float] = None) -> Verdict:
     return Verdict(False, condition, reason, label)
 
 
@@ -91,8 +100,9 @@ class Validator:
         with np.errstate(divide="ignore", invalid="ignore"):
             states = sample_and_midpoint_states(t, q, qd, qdd)
         finite = np.all(np.isfinite(states[2]))
-        tau0, b = self.dynamics.affine_torque(*states) if finite else (None, None)
-        label = max_supported_payload(tau0, b) if finite else None
+        affine = self.dynamics.affine_torque(*states) if finite and at_label else None  # (tau0, b)
+        label = (None if not finite else max_supported_payload(*affine) if at_label
+                 else functools.partial(_label, self.dynamics, states))
         if not np.all(np.diff(t) > 0):
             return _fail(1, "time not increasing", label)
         if at_label:
@@ -131,7 +141,8 @@ class Validator:
             return _fail(5, f"acceleration limit (between samples) joint {j} ({r:.3f}x)", label)
 
         # 6. torque at samples, then at interval midpoints
-        tau = np.abs(tau0 + m * b)
+        # tau0 + m b at the label; at a given payload, the RNEA of the arm with it appended plus friction
+        tau = np.abs(affine[0] + m * affine[1] if at_label else self.dynamics.torque(*states, m))
         for name, part in (("samples", slice(0, n)), ("midpoints", slice(n, None))):
             if np.any(tau[part] > TAU_MAX * lim):
                 j, r = _worst(tau[part] / TAU_MAX)
@@ -164,6 +175,11 @@ def first_collision(task: Task, q: np.ndarray) -> int:
     else:
         _COLLISION_MEMO.move_to_end(key)
     return hit
+
+
+def _label(dynamics: PayloadDynamics, states) -> float:
+    """SPEC section 2 label of the check states: the largest m with |tau0 + m b| <= tau_max."""
+    return max_supported_payload(*dynamics.affine_torque(*states))
 
 
 def _memo_key(panda, task: Task, payload_kg, arrays) -> tuple | None:
