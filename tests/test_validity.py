@@ -99,8 +99,8 @@ def test_label_is_computed_when_read(validator, spec_tasks, monkeypatch):
     task, arrays = spec_tasks[row["task_id"]], [np.array(row[k], dtype=float) for k in ("t", "q", "qd", "qdd")]
     validity._MEMO.clear()
     calls = []
-    real = validity.max_supported_payload
-    monkeypatch.setattr(validity, "max_supported_payload", lambda *a: calls.append(1) or real(*a))
+    real = validator.dynamics.affine_torque  # tau0 and b: what the label needs and the check does not
+    monkeypatch.setattr(validator.dynamics, "affine_torque", lambda *a: calls.append(1) or real(*a))
     v = validator.check(task, *arrays)
     assert v.valid and calls == []
     assert v.max_payload_kg == validator.check(task, *arrays, payload_kg="label").max_payload_kg

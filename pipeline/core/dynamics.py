@@ -51,6 +51,13 @@ class PayloadDynamics:
         payload's mass) at half the cost of `affine_torque`."""
         return self.rigid_body_torque(q, qd, qdd, payload_kg) + friction_torque(np.atleast_2d(qd))
 
+    def static_torque(self, q: np.ndarray, payload_kg: float) -> np.ndarray:
+        """Static torque (gravity and payload at rest; friction is zero at rest) of states q (N, 7) in
+        one batched RNEA on the model carrying the payload: (N, 7)."""
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        zero = np.zeros_like(q)
+        return self.rigid_body_torque(q, zero, zero, payload_kg)
+
     def static_torque_gradient(self, q: np.ndarray, w: np.ndarray, payload_kg: float,
                                static: np.ndarray | None = None, step_rad: float = 1e-7) -> np.ndarray:
         """grad_q (w . g(q)) for states q (N, 7) and weights w (N, 7), with g the static torque
@@ -63,7 +70,7 @@ class PayloadDynamics:
         w = np.atleast_2d(np.asarray(w, dtype=float))
         eps = step_rad / np.maximum(np.abs(w).max(axis=1, keepdims=True), 1e-300)
         states = q + eps * w if static is not None else np.concatenate([q + eps * w, q])
-        g = self.rigid_body_torque(states, np.zeros_like(states), np.zeros_like(states), payload_kg)
+        g = self.static_torque(states, payload_kg)
         base = np.atleast_2d(static) if static is not None else g[len(q):]
         return (g[: len(q)] - base) / eps
 
@@ -113,5 +120,10 @@ def static_capacity(q: np.ndarray, dynamics: PayloadDynamics, tau_max: np.ndarra
 def trajectory_max_payload(dynamics: PayloadDynamics, t, q, qd, qdd) -> float:
     """Exact maximum supported payload of a trajectory, over samples and interval midpoints."""
     states = sample_and_midpoint_states(np.asarray(t), np.asarray(q), np.asarray(qd), np.asarray(qdd))
-    tau0, b = dynamics.affine_torque(*states)
-    return max_supported_payload(tau0, b)
+    return states_max_payload(dynamics, states)
+
+
+def states_max_payload(dynamics: PayloadDynamics, states) -> float:
+    """The same from the (q, qd, qdd) check states of `sample_and_midpoint_states`: the largest m with
+    |tau0 + m b| <= tau_max at all of them."""
+    return max_supported_payload(*dynamics.affine_torque(*states))

@@ -55,8 +55,7 @@ def minimal_duration(q, dq, ddq, payload_kg: float, dynamics, limit_scale: float
     n = len(q)
     qs, vs, accs = sample_and_midpoint_states(np.arange(n) / (n - 1.0), q, dq, ddq)
     # midpoint acceleration from the velocities: in tau units, (v_i+1 - v_i) / h
-    zero = np.zeros_like(vs)
-    static = dynamics.rigid_body_torque(qs, zero, zero, payload_kg)  # friction is zero at rest
+    static = dynamics.static_torque(qs, payload_kg)
     dyn = dynamics.rigid_body_torque(qs, vs, accs, payload_kg) - static
     limit = limit_scale * TAU_MAX
     if np.any(np.abs(static) > limit):

@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.core.dynamics import RELATIVE_SLACK, PayloadDynamics, max_supported_payload, sample_and_midpoint_states
+from pipeline.core.dynamics import (RELATIVE_SLACK, PayloadDynamics, max_supported_payload, sample_and_midpoint_states,
+                                    states_max_payload)
 from pipeline.core.robot import NDOF, Q_MAX, Q_MIN, QD_MAX, QDD_MAX, TAU_MAX
 from pipeline.core.scene import CollisionScene, cached_scene, densify
 from pipeline.core.tasks import Task
@@ -102,7 +103,7 @@ class Validator:
         finite = np.all(np.isfinite(states[2]))
         affine = self.dynamics.affine_torque(*states) if finite and at_label else None  # (tau0, b)
         label = (None if not finite else max_supported_payload(*affine) if at_label
-                 else functools.partial(_label, self.dynamics, states))
+                 else functools.partial(states_max_payload, self.dynamics, states))
         if not np.all(np.diff(t) > 0):
             return _fail(1, "time not increasing", label)
         if at_label:
@@ -175,11 +176,6 @@ def first_collision(task: Task, q: np.ndarray) -> int:
     else:
         _COLLISION_MEMO.move_to_end(key)
     return hit
-
-
-def _label(dynamics: PayloadDynamics, states) -> float:
-    """SPEC section 2 label of the check states: the largest m with |tau0 + m b| <= tau_max."""
-    return max_supported_payload(*dynamics.affine_torque(*states))
 
 
 def _memo_key(panda, task: Task, payload_kg, arrays) -> tuple | None:

@@ -266,7 +266,7 @@ class DiffusionPlanner(Planner):
         return x - self.cfg.torque_beta * grad.clamp(-10.0, 10.0)
 
     # ------------------------------------------------------------------ to trajectories
-    def _repair(self, q: np.ndarray, task: Task, tau: np.ndarray | None = None) -> np.ndarray:
+    def _repair(self, q: np.ndarray, task: Task, tau: np.ndarray) -> np.ndarray:
         """Move the interior of each sampled path (B, N, 7) down the gradient of its static torque
         excess (gravity and payload at rest above REPAIR_LIMIT_SCALE x the limits), a bounded step at a
         time, until none is left: a path that cannot hold the payload at rest cannot be made valid by slowing down.
@@ -276,7 +276,7 @@ class DiffusionPlanner(Planner):
         m = float(task.payload_kg)
         q = np.array(q, dtype=float)
         flat = q.reshape(-1, 7)
-        tau = self._static_torque(flat, m) if tau is None else np.array(tau, dtype=float).reshape(-1, 7)
+        tau = np.array(tau, dtype=float).reshape(-1, 7)  # static torque of q, from the caller's check
         inside = np.ones(q.shape[:2], dtype=bool)
         inside[:, [0, -1]] = False  # the task fixes the endpoints
         inside = inside.reshape(-1, 1)
@@ -295,7 +295,7 @@ class DiffusionPlanner(Planner):
             moved = np.flatnonzero((moved_q != q).reshape(-1, 7).any(axis=1))
             q, flat = moved_q, moved_q.reshape(-1, 7)
             if step + 1 < self.cfg.repair_steps:  # only the states that moved change their torque
-                tau[moved] = self._static_torque(flat[moved], m)
+                tau[moved] = self.dynamics.static_torque(flat[moved], m)
         return q
 
     def to_trajectories(self, task: Task, raw: np.ndarray) -> Iterator[Trajectory | str]:
@@ -321,7 +321,7 @@ class DiffusionPlanner(Planner):
     def _repaired_profiles(self, task: Task, q, dq, ddq):
         """Repair only the candidates whose static torque exceeds REPAIR_LIMIT_SCALE x the limits inside
         (one batched Pinocchio RNEA decides; most candidates at moderate payloads skip the repair)."""
-        tau = self._static_torque(q.reshape(-1, 7), task.payload_kg).reshape(q.shape)
+        tau = self.dynamics.static_torque(q.reshape(-1, 7), task.payload_kg).reshape(q.shape)
         excess = np.abs(tau[:, 1:-1]) > REPAIR_LIMIT_SCALE * TAU_MAX  # the task fixes the endpoints
         rows = np.flatnonzero(excess.any(axis=(1, 2)))
         if len(rows) == 0:
@@ -329,12 +329,6 @@ class DiffusionPlanner(Planner):
         q, dq, ddq = q.copy(), dq.copy(), ddq.copy()
         q[rows], dq[rows], ddq[rows] = self._rederived(task, self._repair(q[rows], task, tau[rows]))
         return q, dq, ddq
-
-    def _static_torque(self, q: np.ndarray, payload_kg: float) -> np.ndarray:
-        """Static torque (gravity and payload at rest; friction is zero at rest) of states q (N, 7)
-        in one batched RNEA."""
-        zero = np.zeros_like(q)
-        return self.dynamics.rigid_body_torque(q, zero, zero, payload_kg)
 
     def _rederived(self, task: Task, q):
         """Velocities and accelerations of the paths q (B, N, 7) by central differences, projected
