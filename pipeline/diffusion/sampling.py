@@ -41,7 +41,8 @@ from pipeline.planners.base import PlanOutcome, Planner, Trajectory, endpoint_pa
 
 DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models"
 STATIC_TORQUE_FAILURE = "static torque above the limit along the sampled path"
-REPAIR_LIMIT_SCALE = 0.97  # the static-torque repair works on the excess above this fraction of the limits
+REPAIR_LIMIT_SCALE = 0.985  # the static-torque repair works on the excess above this fraction of the limits
+# (0.97 before the Gauss-Newton steps: 0.985 left more first samples valid at 6 kg, 164 against 159 of 216)
 
 
 @contextlib.contextmanager
@@ -85,8 +86,9 @@ class SamplerConfig:
     guidance_margin_m: float = 0.02
     torque_beta: float = 0.0  # torque-guidance step (0 = off): pushes samples inside the torque limits
     torque_static_only: bool = True  # guide on the static (gravity + payload) torque only
-    repair_steps: int = 30  # gradient steps on the sampled path's static torque excess (0 = off)
-    repair_step_rad: float = 0.1  # largest joint change per repair step (0.02: the same success, 9 kg successes 6.3 ms against 4.4)
+    repair_steps: int = 30  # Gauss-Newton steps on the sampled path's static torque excess (0 = off)
+    repair_overshoot: float = 1.5  # each step this many times the linearized step to the threshold
+    repair_step_rad: float = 0.3  # largest joint change of a state per repair step
     limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
     project: bool = True
     rederive: bool = True  # after the projection, derivatives from the projected positions, projected again
@@ -267,16 +269,20 @@ class DiffusionPlanner(Planner):
 
     # ------------------------------------------------------------------ to trajectories
     def _repair(self, q: np.ndarray, task: Task, tau: np.ndarray) -> np.ndarray:
-        """Move the interior of each sampled path (B, N, 7) down the gradient of its static torque
-        excess (gravity and payload at rest above REPAIR_LIMIT_SCALE x the limits), a bounded step at a
-        time, until none is left: a path that cannot hold the payload at rest cannot be made valid by slowing down.
+        """Move the interior states of each sampled path (B, N, 7) whose static torque (gravity and
+        payload at rest, `tau` from the caller's check) exceeds REPAIR_LIMIT_SCALE x the limits, until
+        none does: a path that cannot hold the payload at rest cannot be made valid by slowing down.
+        Each step is a Gauss-Newton step per state on r = ||excess / tau_max||, the step that would
+        zero r if the torque were linear in q, lengthened by `repair_overshoot` and at most
+        `repair_step_rad` on any joint: two steps at 9 kg where a fixed-length gradient step took four
+        (benchmarks/try_profile.py: repair 0.54 -> 0.32 ms a try).
         (The same with the sphere-model obstacle penetration added made results worse: 26/30 against
         29/30 valid at 3 kg, by pushing paths into self-collision, which the spheres do not model; as
         a second chance for colliding candidates only, it cost seconds and rescued none.)"""
         m = float(task.payload_kg)
         q = np.array(q, dtype=float)
-        flat = q.reshape(-1, 7)
-        tau = np.array(tau, dtype=float).reshape(-1, 7)  # static torque of q, from the caller's check
+        flat = q.reshape(-1, 7)  # a view: rows of flat are states of q
+        tau = np.array(tau, dtype=float).reshape(-1, 7)
         inside = np.ones(q.shape[:2], dtype=bool)
         inside[:, [0, -1]] = False  # the task fixes the endpoints
         inside = inside.reshape(-1, 1)
@@ -285,17 +291,17 @@ class DiffusionPlanner(Planner):
             rows = np.flatnonzero(excess.any(axis=1))
             if len(rows) == 0:
                 break
-            # d/dq of sum_j (excess_j / tau_max_j)^2: the static torque's Jacobian applied to the weights
-            grad = np.zeros_like(flat)
-            weight = 2.0 * excess[rows] * np.sign(tau[rows]) / TAU_MAX**2
-            grad[rows] = self.dynamics.static_torque_gradient(flat[rows], weight, m, tau[rows])
-            grad = grad.reshape(q.shape)
-            scale = np.maximum(np.abs(grad).max(axis=(1, 2), keepdims=True), 1e-12)
-            moved_q = np.clip(q - self.cfg.repair_step_rad * grad / scale, Q_MIN, Q_MAX)
-            moved = np.flatnonzero((moved_q != q).reshape(-1, 7).any(axis=1))
-            q, flat = moved_q, moved_q.reshape(-1, 7)
+            # f = sum_j (excess_j / tau_max_j)^2 = r^2; its gradient is the static torque's Jacobian
+            # applied to the weights, and -r grad r / |grad r|^2 = -2 f grad f / |grad f|^2
+            e = excess[rows]
+            weight = 2.0 * e * np.sign(tau[rows]) / TAU_MAX**2
+            grad = self.dynamics.static_torque_gradient(flat[rows], weight, m, tau[rows])
+            f = np.sum((e / TAU_MAX) ** 2, axis=1, keepdims=True)
+            dq = self.cfg.repair_overshoot * 2.0 * f * grad / np.maximum(np.sum(grad**2, axis=1, keepdims=True), 1e-300)
+            dq *= np.minimum(1.0, self.cfg.repair_step_rad / np.maximum(np.abs(dq).max(axis=1, keepdims=True), 1e-300))
+            flat[rows] = np.clip(flat[rows] - dq, Q_MIN, Q_MAX)
             if step + 1 < self.cfg.repair_steps:  # only the states that moved change their torque
-                tau[moved] = self.dynamics.static_torque(flat[moved], m)
+                tau[rows] = self.dynamics.static_torque(flat[rows], m)
         return q
 
     def to_trajectories(self, task: Task, raw: np.ndarray) -> Iterator[Trajectory | str]:
