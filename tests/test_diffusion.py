@@ -293,10 +293,11 @@ def test_onednn_setting_is_scoped_to_the_network(overfit):
         assert torch.backends.mkldnn.enabled == before
 
 
-def test_static_torque_repair_converges_in_two_steps():
+def test_static_torque_repair_moves_the_wrist_before_the_shoulder():
     """A straight joint-space path whose middle cannot hold 9 kg at rest (the wrist at 1.8x its limit)
-    is brought under REPAIR_LIMIT_SCALE x the limits by two Gauss-Newton steps (a fixed 0.1 rad
-    gradient step left it at 1.36x); the endpoints and the states that were already inside stay put."""
+    is brought under REPAIR_LIMIT_SCALE x the limits by a few Gauss-Newton steps, mostly of the wrist
+    (the repair's joint metric; with equal weights the shoulder moved as far as the wrist, 0.3 rad);
+    the endpoints and the states that were already inside stay put."""
     from pipeline.core.robot import TAU_MAX
     from pipeline.core.tasks import Task
     from pipeline.diffusion.sampling import REPAIR_LIMIT_SCALE
@@ -305,7 +306,7 @@ def test_static_torque_repair_converges_in_two_steps():
     start = np.array([-0.3269, -0.1707, -0.375, -2.6584, -0.1037, 2.4966, 0.8852])
     goal = np.array([-2.6095, -1.7628, 1.384, -1.403, 1.7936, 1.4224, -1.2976])
     task = Task("repair", start, goal, 9.0, [TABLE])
-    planner = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(repair_steps=2))
+    planner = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(repair_steps=6))
     q = np.linspace(start, goal, 64)[None]
     tau = planner.dynamics.static_torque(q[0], 9.0)
     over = np.any(np.abs(tau) > REPAIR_LIMIT_SCALE * TAU_MAX, axis=1)
@@ -314,4 +315,7 @@ def test_static_torque_repair_converges_in_two_steps():
     after = np.abs(planner.dynamics.static_torque(repaired, 9.0)) / TAU_MAX
     assert np.max(after) <= REPAIR_LIMIT_SCALE, np.max(after)
     assert np.array_equal(repaired[~over], q[0][~over])  # the endpoints among them
-    assert np.all(np.abs(repaired - q[0]) <= 2 * planner.cfg.repair_step_rad + 1e-12)
+    moved = np.max(np.abs(repaired - q[0]), axis=0)
+    assert moved[:2].max() < 0.5 * moved[4:].max(), moved
+    with pytest.raises(ValueError, match="repair_joint_weights"):
+        DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(repair_joint_weights=(1.0, 0.0, 1.0)))

@@ -89,6 +89,10 @@ class SamplerConfig:
     repair_steps: int = 30  # Gauss-Newton steps on the sampled path's static torque excess (0 = off)
     repair_overshoot: float = 1.5  # each step this many times the linearized step to the threshold
     repair_step_rad: float = 0.3  # largest joint change of a state per repair step
+    repair_joint_weights: tuple[float, ...] = (0.1, 0.1, 0.3, 0.3, 1.0, 1.0, 1.0)  # how readily each joint
+    # moves in the repair (the metric W^-1 of its steps): a shoulder step swings the hand about 3x as far
+    # as a wrist step. Valid first samples at 9 kg, 3 seeds x 39 tasks: 84 of 117 with these, 66 with
+    # equal weights (which bent the elbow and put the fingers into the table); 6 kg 164 / 163 of 216
     limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
     project: bool = True
     rederive: bool = True  # after the projection, derivatives from the projected positions, projected again
@@ -140,6 +144,9 @@ class DiffusionPlanner(Planner):
         self.dynamics = PayloadDynamics()
         self.validator = Validator(self.dynamics)
         self.torch_panda = TorchPanda(torch.float32)
+        self._repair_metric = np.asarray(self.cfg.repair_joint_weights, dtype=float)
+        if self._repair_metric.shape != (7,) or not np.all(self._repair_metric > 0):
+            raise ValueError(f"repair_joint_weights must be 7 positive numbers, got {self.cfg.repair_joint_weights!r}")
         self._torch_dyn = None
         self.generator = torch.Generator().manual_seed(self.cfg.seed)
         self._nets: dict[int, torch.nn.Module] = {}
@@ -272,10 +279,10 @@ class DiffusionPlanner(Planner):
         """Move the interior states of each sampled path (B, N, 7) whose static torque (gravity and
         payload at rest, `tau` from the caller's check) exceeds REPAIR_LIMIT_SCALE x the limits, until
         none does: a path that cannot hold the payload at rest cannot be made valid by slowing down.
-        Each step is a Gauss-Newton step per state on r = ||excess / tau_max||, the step that would
-        zero r if the torque were linear in q, lengthened by `repair_overshoot` and at most
-        `repair_step_rad` on any joint: two steps at 9 kg where a fixed-length gradient step took four
-        (benchmarks/try_profile.py: repair 0.54 -> 0.32 ms a try).
+        Each step is a Gauss-Newton step per state on r = ||excess / tau_max|| in the metric
+        `repair_joint_weights` (the smallest weighted step that would zero r if the torque were linear
+        in q), lengthened by `repair_overshoot` and at most `repair_step_rad` on any joint: two steps at
+        9 kg where a fixed-length gradient step took four (repair 0.54 -> 0.32 ms a try).
         (The same with the sphere-model obstacle penetration added made results worse: 26/30 against
         29/30 valid at 3 kg, by pushing paths into self-collision, which the spheres do not model; as
         a second chance for colliding candidates only, it cost seconds and rescued none.)"""
@@ -291,13 +298,14 @@ class DiffusionPlanner(Planner):
             rows = np.flatnonzero(excess.any(axis=1))
             if len(rows) == 0:
                 break
-            # f = sum_j (excess_j / tau_max_j)^2 = r^2; its gradient is the static torque's Jacobian
-            # applied to the weights, and -r grad r / |grad r|^2 = -2 f grad f / |grad f|^2
+            # f = sum_j (excess_j / tau_max_j)^2 = r^2; its gradient g is the static torque's Jacobian
+            # applied to the weights, and the step -r W^-1 grad r / (grad r . W^-1 grad r) = -2 f W^-1 g / (g . W^-1 g)
             e = excess[rows]
             weight = 2.0 * e * np.sign(tau[rows]) / TAU_MAX**2
             grad = self.dynamics.static_torque_gradient(flat[rows], weight, m, tau[rows])
             f = np.sum((e / TAU_MAX) ** 2, axis=1, keepdims=True)
-            dq = self.cfg.repair_overshoot * 2.0 * f * grad / np.maximum(np.sum(grad**2, axis=1, keepdims=True), 1e-300)
+            w_grad = self._repair_metric * grad
+            dq = self.cfg.repair_overshoot * 2.0 * f * w_grad / np.maximum(np.sum(grad * w_grad, axis=1, keepdims=True), 1e-300)
             dq *= np.minimum(1.0, self.cfg.repair_step_rad / np.maximum(np.abs(dq).max(axis=1, keepdims=True), 1e-300))
             flat[rows] = np.clip(flat[rows] - dq, Q_MIN, Q_MAX)
             if step + 1 < self.cfg.repair_steps:  # only the states that moved change their torque
