@@ -10,8 +10,8 @@ first checkpoint's name is the headline row). With --levers, variants of the dif
 1-step first tries from t=30 through the frozen TorchScript network, then guided 5-step best-of-8
 batches on the trailing schedule), first tries from t=99 or t=60, more steps on them, the eager network, guided first tries, one first
 try, best-of-8 from the start, a first round of one batch of 2, no collision screening of paths
-before their time scaling, and oneDNN convolutions. torch runs with one intra-op thread. Prints a JSON report (median / p90 / mean ms and success)
-and writes it to --out.
+before their time scaling, and oneDNN convolutions. torch runs with one intra-op thread. Prints a JSON report (median / p90 / mean ms and
+success, and the median over the solved tasks) and writes it to --out.
 """
 
 from __future__ import annotations
@@ -29,8 +29,11 @@ def measure(planner, tasks, validator) -> dict:
     run_task(planner, tasks[0], validator)  # warm-up (allocations, lazy imports)
     rows = [run_task(planner, t, validator) for t in tasks]
     ms = np.array([r["plan_time_s"] for r in rows]) * 1e3
+    ok = np.array([r["success"] for r in rows], dtype=bool)
     return {"median_ms": round(float(np.median(ms)), 2), "p90_ms": round(float(np.percentile(ms, 90)), 2),
-            "mean_ms": round(float(ms.mean()), 2), "success_rate": round(float(np.mean([r["success"] for r in rows])), 4)}
+            "mean_ms": round(float(ms.mean()), 2), "success_rate": round(float(ok.mean()), 4),
+            # over the tasks it solved: at 9 kg most tasks are endpoint rejections, which set the median above
+            "median_success_ms": round(float(np.median(ms[ok])), 2) if ok.any() else None}
 
 
 def main() -> None:
@@ -83,6 +86,9 @@ def main() -> None:
         res["toppra-torque"] = measure(ToppraTorque(time_budget_s=args.budget), tasks, validator)
         print(f"{payload:g} kg toppra-torque", res["toppra-torque"], flush=True)
         res["diffusion_over_toppra_median"] = round(res[default]["median_ms"] / res["toppra-torque"]["median_ms"], 3)
+        if res[default]["median_success_ms"] and res["toppra-torque"]["median_success_ms"]:
+            res["diffusion_over_toppra_median_success"] = round(
+                res[default]["median_success_ms"] / res["toppra-torque"]["median_success_ms"], 3)
         report["payloads"][f"{payload:g}"] = res
     print(json.dumps(report, indent=1))
     if args.out:

@@ -48,6 +48,9 @@ def test_shortest_duration_within_the_limits(dyn, fraction):
     assert ratio <= scale * (1 + 1e-9)
     faster, _ = worst_ratio(q, dq, ddq, t_min * (1 - 1e-5), payload, dyn)
     assert faster > scale  # any shorter duration breaks a limit: t_min is tight
+    coarse = minimal_duration(q, dq, ddq, payload, dyn, scale, rounds=3)  # the diffusion sampler's search
+    assert t_min <= coarse <= t_min * (1 + 2e-3)
+    assert worst_ratio(q, dq, ddq, coarse, payload, dyn)[0] <= scale * (1 + 1e-9)
 
 
 def out_and_back_profile(q0, q1):

@@ -49,11 +49,10 @@ def project_profile(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, start: np.nd
     b_size, n, dof = q.shape
     a_mat, p_mat = _projector(n, *(1.0 / s**2 for s in scales))
     x = np.concatenate([q, dq, ddq], axis=1).transpose(0, 2, 1).reshape(b_size * dof, 3 * n)
-    rhs = np.zeros((b_size, dof, a_mat.shape[0]))
-    rhs[:, :, 2 * (n - 1)] = np.broadcast_to(start, (b_size, dof))
-    rhs[:, :, 2 * (n - 1) + 1] = np.broadcast_to(goal, (b_size, dof))
-    resid = x @ a_mat.T - rhs.reshape(b_size * dof, -1)
-    x = x - resid @ p_mat.T
+    resid = (x @ a_mat.T).reshape(b_size, dof, -1)  # A x - b: b is zero but for the start and goal rows
+    resid[:, :, 2 * (n - 1)] -= start
+    resid[:, :, 2 * (n - 1) + 1] -= goal
+    x = x - resid.reshape(b_size * dof, -1) @ p_mat.T
     x = x.reshape(b_size, dof, 3 * n).transpose(0, 2, 1)
     out = x[:, :n], x[:, n:2 * n], x[:, 2 * n:]
     return tuple(o[0] for o in out) if squeeze else out

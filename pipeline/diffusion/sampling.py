@@ -94,6 +94,8 @@ class SamplerConfig:
     # as a wrist step. Valid first samples at 9 kg, 3 seeds x 39 tasks: 84 of 117 with these, 66 with
     # equal weights (which bent the elbow and put the fingers into the table); 6 kg 164 / 163 of 216
     limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
+    time_scaling_rounds: int = 3  # grid rounds of the time scaling's search (each 8x finer): durations at most
+    # 0.2% above the shortest (6 rounds: 4e-6), 0.06 ms a 9 kg try sooner
     project: bool = True
     rederive: bool = True  # after the projection, derivatives from the projected positions, projected again
     limit_passes: int = 3  # then paths past a position limit clipped and derived again, at most this often
@@ -229,7 +231,7 @@ class DiffusionPlanner(Planner):
         for ts in scheduler.timesteps:
             with _mkldnn(self.cfg.mkldnn):
                 eps = net(x, ts.expand(k), cond)
-            x = scheduler.step(eps, ts, x, generator=self.generator).prev_sample
+            x = scheduler.step(eps, ts, x, generator=self.generator, return_dict=False)[0]
             if boxes is not None:
                 x = self._guide(x, boxes)
             if self.cfg.torque_beta > 0:
@@ -360,7 +362,8 @@ class DiffusionPlanner(Planner):
             return "SPEC 6.7: collision along the sampled path"
         dur = float(duration)
         if self.cfg.retime:
-            t_min = minimal_duration(q, dq, ddq, task.payload_kg, self.dynamics, self.cfg.limit_scale)
+            t_min = minimal_duration(q, dq, ddq, task.payload_kg, self.dynamics, self.cfg.limit_scale,
+                                     rounds=self.cfg.time_scaling_rounds)
             if not np.isfinite(t_min):
                 return STATIC_TORQUE_FAILURE
             dur = max(dur, t_min)
