@@ -42,7 +42,7 @@ from pipeline.planners.base import PlanOutcome, Planner, Trajectory, endpoint_pa
 DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models"
 STATIC_TORQUE_FAILURE = "static torque above the limit along the sampled path"
 REPAIR_LIMIT_SCALE = 0.985  # the static-torque repair works on the excess above this fraction of the limits
-# (0.97 before the Gauss-Newton steps: 0.985 left more first samples valid at 6 kg, 164 against 159 of 216)
+# (0.97 with the earlier fixed-step repair)
 
 
 @contextlib.contextmanager
@@ -284,7 +284,7 @@ class DiffusionPlanner(Planner):
         Each step is a Gauss-Newton step per state on r = ||excess / tau_max|| in the metric
         `repair_joint_weights` (the smallest weighted step that would zero r if the torque were linear
         in q), lengthened by `repair_overshoot` and at most `repair_step_rad` on any joint: two steps at
-        9 kg where a fixed-length gradient step took four (repair 0.54 -> 0.32 ms a try).
+        9 kg where a fixed 0.1 rad gradient step took four (repair 0.54 -> 0.41 ms a 9 kg try).
         (The same with the sphere-model obstacle penetration added made results worse: 26/30 against
         29/30 valid at 3 kg, by pushing paths into self-collision, which the spheres do not model; as
         a second chance for colliding candidates only, it cost seconds and rescued none.)"""
