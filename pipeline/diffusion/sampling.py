@@ -75,7 +75,7 @@ class SamplerConfig:
     # The pure noise they start from is denoised as if it were x_t at this step. At t=99 (alpha_bar 2.4e-7)
     # epsilon prediction gives x0 = (x - sqrt(1 - alpha_bar) eps) / sqrt(alpha_bar): any error in eps is
     # amplified 2,000x and the clipped sample is noise. Valid first samples at 3 kg / 6 kg, two seeds, of
-    # 200 / 144 (benchmarks/first_try.py): from t = 99 133 / 68, t = 60 147 / 100, t = 30 150 / 102
+    # 200 / 144 (benchmarks/first_try.py): from t = 99 133 / 75, t = 60 147 / 101, t = 30 150 / 106
     candidates: int = 8  # K samples per batch (best-of-K)
     batches: int = 8  # batches of K tried before giving up (within the time budget)
     first_batch: int = 1  # size of the first tries: single samples, at batch-1 latency (0 = skip them)
