@@ -26,7 +26,6 @@ class PayloadDynamics:
         self._pool_unit = pin.ModelPool(self.panda.model_unit_payload, pool_size)
         self._pool_size = pool_size
         self._payload_pools: dict[float, pin.ModelPool] = {}
-        self._last_payload: tuple[float, pin.ModelPool] | None = None
 
     def affine_torque(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(tau0, b), each (N, 7), for states of shape (N, 7): tau(m) = tau0 + m * b."""
@@ -78,15 +77,14 @@ class PayloadDynamics:
     def payload_pool(self, payload_kg: float) -> pin.ModelPool:
         """Model pool of the arm with a `payload_kg` point mass at the TCP (the last POOL_CACHE kept)."""
         m = float(payload_kg)
-        if self._last_payload is not None and self._last_payload[0] == m:  # the usual case: same payload again
-            return self._last_payload[1]
+        if self._payload_pools and next(reversed(self._payload_pools)) == m:  # the usual case: the same again
+            return self._payload_pools[m]
         pool = self._payload_pools.pop(m, None)
         if pool is None:
             pool = pin.ModelPool(with_tcp_point_mass(self.panda.model, self.panda.tcp_frame_id, m), self._pool_size)
         self._payload_pools[m] = pool  # most recent last
         while len(self._payload_pools) > POOL_CACHE:
             self._payload_pools.pop(next(iter(self._payload_pools)))
-        self._last_payload = (m, pool)
         return pool
 
 

@@ -77,8 +77,7 @@ def endpoint_payload_failure(task: Task, dynamics, torque_scale: float = 1.0) ->
     from pipeline.core.robot import TAU_MAX
 
     ends = np.vstack([task.start, task.goal])
-    zero = np.zeros_like(ends)
-    if torque_scale >= 1.0 and np.all(np.abs(dynamics.torque(ends, zero, zero, task.payload_kg)) < TAU_MAX * (1 - 1e-9)):
+    if torque_scale >= 1.0 and np.all(np.abs(dynamics.static_torque(ends, task.payload_kg)) < TAU_MAX * (1 - 1e-9)):
         return ""  # clearly inside the limits at the payload (one RNEA); otherwise the exact capacity decides
     cap = static_capacity(ends, dynamics)
     if cap < task.payload_kg:
