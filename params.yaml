@@ -37,6 +37,24 @@ train_ship:
   down_dims: [32, 64]
   blocks: 1
 
+# The first-try networks (models/<encoding>-x0.pt): train_ship predicting the clean trajectory x0 instead of the
+# noise. train_ship's noise predictor stays worse than the trivial guess eps = x_t from t = 30 on, and its samples
+# are noise that the projection replaces; this one samples the data's own paths (the projection moves them
+# 0.07 rad, against 1.1 rad). Its single first samples are valid more often, but as the only network it solves
+# fewer tasks (its batches repeat the same paths), so the planner uses it for the first tries and the noise
+# predictor for the batches (README, "What carries the success").
+# top_skip (the full-resolution skip that Chi et al.'s up path leaves out) helps a noise predictor (validation
+# loss 0.44 -> 0.15 after 1,000 steps) but not this one (0.0056 either way), and costs 0.1 ms a pass.
+train_ship_x0:
+  steps: 4000
+  batch_size: 128
+  lr: 0.0005
+  warmup_steps: 150
+  log_every: 100
+  down_dims: [32, 64]
+  blocks: 1
+  prediction: sample
+
 # The scene-conditioned one-hot model (models/one-hot-scene.pt, an experiment): the earlier train_ship
 # network (32, 64, 128) x 2 blocks plus the scene's boxes in the conditioning (beyond the paper, whose
 # model sees only the payload).

@@ -54,8 +54,8 @@ def main() -> None:
     for ckpt, untrained in runs:
         for steps, start in schedules:
             for seed in args.seeds:
-                cfg = SamplerConfig(first_tries=1, batches=0, first_steps=steps, seed=seed,
-                                    first_start=-1 if start == 99 else start)
+                cfg = SamplerConfig(first_tries=1, batches=0, first_steps=steps, seed=seed, first_checkpoint="",
+                                    first_start=-1 if start == 99 else start)  # the checkpoint's own network
                 planner = DiffusionPlanner(ckpt, "one-hot", cfg)
                 if untrained:
                     torch.manual_seed(0)

@@ -10,7 +10,9 @@ first checkpoint's name is the headline row). With --levers, variants of the dif
 1-step first tries from t=30 through the frozen TorchScript network, then guided 5-step best-of-8
 batches on the trailing schedule), first tries from t=99 or t=60, more steps on them, the eager network, guided first tries, one first
 try, best-of-8 from the start, a first round of one batch of 2, no collision screening of paths
-before their time scaling, and oneDNN convolutions. torch runs with one intra-op thread. Prints a JSON report (median / p90 / mean ms and
+before their time scaling, oneDNN convolutions, first tries through the checkpoint's own network
+instead of its -x0 sibling, and the same pipeline around randomly initialized networks (what the
+networks add). torch runs with one intra-op thread. Prints a JSON report (median / p90 / mean ms and
 success, and the median over the solved tasks) and writes it to --out.
 """
 
@@ -36,6 +38,9 @@ def measure(planner, tasks, validator) -> dict:
             "median_success_ms": round(float(np.median(ms[ok])), 2) if ok.any() else None}
 
 
+UNTRAINED = "untrained networks (weights N(0, 0.05^2)), same pipeline"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--tasks", default="reports/eval/tasks.json")
@@ -57,7 +62,8 @@ def main() -> None:
     torch.set_num_threads(1)
     seed_process(5)
     validator = Validator()
-    default = "diffusion-ddim/one-hot (default: 2 first tries of 1 step from t=30, then 5-step batches of 8)"
+    default = ("diffusion-ddim/one-hot (default: 2 first tries of 1 step from t=30 through the -x0 sibling, "
+               "then 5-step batches of 8)")
     variants = {default: (args.checkpoint[0], SamplerConfig())}
     for ckpt in args.checkpoint[1:]:
         variants[f"diffusion-ddim/one-hot {ckpt}"] = (ckpt, SamplerConfig())
@@ -74,6 +80,9 @@ def main() -> None:
             "first round one batch of 2": (args.checkpoint[0], SamplerConfig(first_batch=2, first_tries=1)),
             "no collision screening before timing": (args.checkpoint[0], SamplerConfig(screen_collisions=False)),
             "oneDNN convolutions": (args.checkpoint[0], SamplerConfig(mkldnn=True)),
+            "first tries through the checkpoint's own network (no -x0 sibling)":
+                (args.checkpoint[0], SamplerConfig(first_checkpoint="")),
+            UNTRAINED: (args.checkpoint[0], SamplerConfig()),
         })
     report = {"tasks_file": args.tasks, "tasks": args.n, "checkpoints": args.checkpoint, "budget_s": args.budget,
               "torch_threads": 1, "payloads": {}}
@@ -81,7 +90,12 @@ def main() -> None:
         tasks = [t.with_payload(payload) for t in load_tasks(args.tasks)[: args.n]]
         res = {}
         for name, (ckpt, cfg) in variants.items():
-            res[name] = measure(DiffusionPlanner(ckpt, "one-hot", cfg, args.budget), tasks, validator)
+            planner = DiffusionPlanner(ckpt, "one-hot", cfg, args.budget)
+            if name == UNTRAINED:  # as benchmarks/first_try.py --untrained
+                torch.manual_seed(0)
+                for prm in [*planner.model.parameters(), *planner.first_model.parameters()]:
+                    torch.nn.init.normal_(prm, std=0.05)
+            res[name] = measure(planner, tasks, validator)
             print(f"{payload:g} kg", name, res[name], flush=True)
         res["toppra-torque"] = measure(ToppraTorque(time_budget_s=args.budget), tasks, validator)
         print(f"{payload:g} kg toppra-torque", res["toppra-torque"], flush=True)

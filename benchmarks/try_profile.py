@@ -53,7 +53,7 @@ def main() -> None:
 
         setattr(obj, name, wrapper)
 
-    net = planner._net(1)
+    net = planner._net(1, first=True)
 
     def network(*a):
         t0 = time.perf_counter()
@@ -61,7 +61,7 @@ def main() -> None:
         times.setdefault("network pass", []).append(time.perf_counter() - t0)
         return out
 
-    planner._nets[1] = network
+    planner._nets[(True, 1)] = network
     timed(sampling, "endpoint_payload_failure", "endpoint check")
     timed(sampling, "first_collision", "collision screen")
     timed(sampling, "minimal_duration", "time scaling")

@@ -1,7 +1,8 @@
 """Stage `train`: DDPM training of the payload-conditioned U-Net for one payload encoding.
 
-Epsilon prediction with diffusers' DDPMScheduler, AdamW, cosine schedule with warm-up, EMA weights
-(diffusers' EMAModel). The checkpoint holds the EMA weights, the model config, the normalization and
+The network predicts the noise (`prediction: epsilon`, the paper's) or the clean trajectory x0
+(`sample`) from the noised trajectory, with diffusers' DDPMScheduler adding the noise; AdamW, cosine
+schedule with warm-up, EMA weights (diffusers' EMAModel). The checkpoint holds the EMA weights, the model config, the normalization and
 the training record; loss curves go to a CSV that DVC plots.
 """
 
@@ -21,7 +22,7 @@ from pipeline.core.tasks import write_atomic
 from pipeline.diffusion.checkpoint import save_checkpoint
 from pipeline.diffusion.data import TrajectoryDataset, load_arrays
 from pipeline.diffusion.encodings import ENCODINGS, base_encoding, cond_dim, normalize, training_encoding
-from pipeline.diffusion.model import ConditionalUnet1D, DiffusionConfig, count_parameters
+from pipeline.diffusion.model import PREDICTIONS, ConditionalUnet1D, DiffusionConfig, count_parameters
 
 
 @dataclass
@@ -38,6 +39,8 @@ class TrainConfig:
     down_dims: tuple[int, ...] = (48, 96, 192)
     blocks: int = 2  # residual blocks per U-Net level (DiffusionConfig.blocks)
     film: bool = True
+    top_skip: bool = False  # DiffusionConfig.top_skip
+    prediction: str = "epsilon"  # DiffusionConfig.prediction: "epsilon" (the noise, the paper's) or "sample" (x0)
     endpoint_cond: bool = True
     obstacle_cond: bool = False  # condition on the scene's boxes as well (needs endpoint_cond)
     threads: int = 1  # one intra-op thread: oversubscribed OpenMP threads slow training by 10x or more here
@@ -54,6 +57,8 @@ class TrainConfig:
         cfg = cls(**raw)
         if cfg.steps < 1 or cfg.batch_size < 1 or cfg.lr <= 0:
             raise ValueError("params train: steps, batch_size and lr must be positive")
+        if cfg.prediction not in PREDICTIONS:
+            raise ValueError(f"params train: prediction must be one of {PREDICTIONS}, got {cfg.prediction!r}")
         return cfg
 
 
@@ -85,10 +90,14 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
     model_cfg = DiffusionConfig(horizon=full.x.shape[1], channels=full.x.shape[2], encoding=encoding,
                                 payload_dim=cond_dim(encoding), endpoint_cond=cfg.endpoint_cond,
                                 obstacle_cond=cfg.obstacle_cond,
-                                down_dims=cfg.down_dims, blocks=cfg.blocks, film=cfg.film)
+                                down_dims=cfg.down_dims, blocks=cfg.blocks, film=cfg.film, top_skip=cfg.top_skip,
+                                prediction=cfg.prediction)
     model = ConditionalUnet1D(model_cfg)
     scheduler = DDPMScheduler(num_train_timesteps=model_cfg.num_train_timesteps, beta_schedule=model_cfg.beta_schedule,
-                              prediction_type="epsilon", clip_sample=True)
+                              prediction_type=model_cfg.prediction, clip_sample=True)
+    if cfg.prediction not in PREDICTIONS:
+        raise ValueError(f"train: prediction must be one of {PREDICTIONS}, got {cfg.prediction!r}")
+    target_noise = cfg.prediction == "epsilon"
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     lr_sched = get_cosine_schedule_with_warmup(opt, cfg.warmup_steps, cfg.steps)
     ema = EMAModel(model.parameters(), decay=cfg.ema_max_decay, use_ema_warmup=True, power=0.75)
@@ -104,7 +113,7 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
         model.eval()
         with torch.no_grad():
             pred = model(scheduler.add_noise(xv, val_noise, val_t), val_t, val_cond)
-            loss = torch.nn.functional.mse_loss(pred, val_noise).item()
+            loss = torch.nn.functional.mse_loss(pred, val_noise if target_noise else xv).item()
         model.train()
         return loss
 
@@ -119,7 +128,7 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
         noise = torch.randn(x0.shape, generator=gen)
         timesteps = torch.randint(0, model_cfg.num_train_timesteps, (cfg.batch_size,), generator=gen)
         pred = model(scheduler.add_noise(x0, noise, timesteps), timesteps, cond)
-        loss = torch.nn.functional.mse_loss(pred, noise)
+        loss = torch.nn.functional.mse_loss(pred, noise if target_noise else x0)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)

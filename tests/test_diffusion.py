@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from pipeline.core.projection import project_profile
+from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator
 from pipeline.datagen import DataParams, generate
 from pipeline.diffusion import encodings as enc
@@ -104,16 +105,19 @@ SHIPPED = Path(__file__).resolve().parents[1] / "models" / "one-hot.pt"
 EVAL_TASKS = Path(__file__).resolve().parents[1] / "reports" / "eval" / "tasks.json"
 
 
-@pytest.mark.skipif(not SHIPPED.exists() or not EVAL_TASKS.exists(), reason="shipped model or benchmark tasks missing")
-def test_shipped_model_beats_an_untrained_network():
+X0_MODEL = SHIPPED.parent / "one-hot-x0.pt"
+
+
+@pytest.mark.skipif(not X0_MODEL.exists() or not EVAL_TASKS.exists(), reason="shipped models or benchmark tasks missing")
+def test_first_tries_of_the_x0_network_beat_the_noise_network_and_an_untrained_one():
     """First tries (one DDIM step from t = 30, unguided, 4 samples a task), post-processed, on the unseen
-    benchmark tasks whose endpoints can hold the payload, at 3, 6 and 9 kg: more samples of the shipped
-    one-hot model are valid than of the same pipeline with a randomly initialized network. The
-    post-processing alone (projection, static-torque repair, time scaling) makes most samples valid, so
-    the margin is modest and mostly the network's fewer collisions: measured 319 / 218 / 100 valid of
-    400 / 288 / 156 trained against 299 / 199 / 93 untrained (collisions 81 / 57 / 44 against 99 / 68 / 46).
-    Since the repair moves the wrist first, 9 kg alone no longer separates them (it did at 64.6 against
-    51.6 % with the earlier repair), so the payloads are summed."""
+    benchmark tasks whose endpoints can hold the payload, at 3, 6 and 9 kg. The default planner's first
+    tries go through models/one-hot-x0.pt (the network trained to predict the clean trajectory); they are
+    valid more often than the shipped noise predictor's, which in turn beats the same pipeline with a
+    randomly initialized network. The post-processing alone (projection, static-torque repair, time
+    scaling) makes most samples valid, so the margins are mostly fewer collisions. Measured valid of
+    400 / 288 / 156: x0 network 357 / 236 / 123 (collisions 43 / 40 / 29), noise predictor 319 / 219 / 107
+    (81 / 56 / 43); untrained 591 in all when last measured."""
     from pipeline.core.tasks import load_tasks
     from pipeline.planners.base import endpoint_payload_failure
 
@@ -128,13 +132,93 @@ def test_shipped_model_beats_an_untrained_network():
             ok += sum(not isinstance(tr, str) and validator.check(task, tr.t, tr.q, tr.qd, tr.qdd).valid for tr in trajs)
         return ok
 
-    trained = valid_samples(DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=3)))
-    untrained_planner = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=3))
+    default = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=3))
+    assert default.first_model is not default.model and default.first_scheduler.config.prediction_type == "sample"
+    x0 = valid_samples(default)
+    noise = valid_samples(DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=3, first_checkpoint="")))
+    untrained_planner = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=3, first_checkpoint=""))
     torch.manual_seed(0)
     for prm in untrained_planner.model.parameters():
         torch.nn.init.normal_(prm, std=0.05)
     untrained = valid_samples(untrained_planner)
-    assert len(tasks) >= 180 and trained >= 0.7 * 4 * len(tasks) and trained >= untrained + 25, (trained, untrained)
+    assert len(tasks) >= 180 and noise >= 0.7 * 4 * len(tasks) and noise >= untrained + 25, (noise, untrained)
+    assert x0 >= noise + 40, (x0, noise)
+
+
+def test_first_try_network_is_the_sibling_x0_checkpoint_when_there_is_one(overfit, tmp_path):
+    """`first_checkpoint="auto"` takes <name>-x0.pt beside the checkpoint, "" the planner's own network,
+    a path that file; a network that reads another conditioning or normalization is refused by name."""
+    root, _ = overfit
+    own = DiffusionPlanner(root / "m.pt", "one-hot")  # no sibling
+    assert own.first_model is own.model and own.first_scheduler.config.prediction_type == "epsilon"
+    small = dict(steps=5, batch_size=4, warmup_steps=1, log_every=5, down_dims=(16, 32), blocks=1, val_fraction=0.5)
+    (tmp_path / "m.pt").write_bytes((root / "m.pt").read_bytes())
+    train("one-hot", root / "ds", tmp_path / "m-x0.pt", TrainConfig(**small, prediction="sample"), progress=False)
+    paired = DiffusionPlanner(tmp_path / "m.pt", "one-hot")
+    assert paired.first_model is not paired.model
+    assert paired.first_scheduler.config.prediction_type == "sample" and paired.scheduler.config.prediction_type == "epsilon"
+    paired.prepare()
+    assert paired._net(1, first=True) is not paired._net(1)
+    arrays = load_arrays(root / "ds")
+    task = Task("x", arrays["start"][0], arrays["goal"][0], 1.0, [])
+    assert paired.plan(task, time.perf_counter() + 10).info["candidates"] >= 1
+    unpaired = DiffusionPlanner(tmp_path / "m.pt", "one-hot", SamplerConfig(first_checkpoint=""))
+    assert unpaired.first_model is unpaired.model
+    train("numeric", root / "ds", tmp_path / "numeric.pt", TrainConfig(**small), progress=False)
+    with pytest.raises(ValueError, match="numeric.pt"):
+        DiffusionPlanner(tmp_path / "m.pt", "one-hot", SamplerConfig(first_checkpoint=str(tmp_path / "numeric.pt")))
+
+
+@pytest.mark.skipif(not X0_MODEL.exists() or not EVAL_TASKS.exists(), reason="models or benchmark tasks missing")
+def test_noise_predictor_samples_noise_and_the_x0_predictor_samples_paths():
+    """Raw samples (the first tries' one DDIM step, unguided, 4 a task) on the unseen benchmark tasks.
+    The shipped noise-predicting network's are noise, which the projection replaces: a mean row-to-row
+    change of 0.65 in normalized positions (0.005 in the training data), and the projection moves the
+    positions 1.1 rad on average. The same network trained to predict x0 (models/one-hot-x0.pt)
+    samples smooth paths between the endpoints, which the projection barely moves (0.017, 0.07 rad)."""
+    from pipeline.core.tasks import load_tasks
+
+    def measured(checkpoint):
+        planner = DiffusionPlanner(checkpoint, "one-hot", SamplerConfig(seed=0, first_checkpoint=""))
+        rough, moved = [], []
+        for task in load_tasks(EVAL_TASKS)[:30]:
+            raw = planner._denoise(task, 4, guide=False, first=True)
+            rough.append(np.abs(np.diff(planner.norm.normalize_q(raw[..., :7]), axis=1)).mean())
+            q = project_profile(raw[..., :7], raw[..., 7:14], raw[..., 14:21], task.start, task.goal, planner._scales)[0]
+            moved.append(np.abs(q - raw[..., :7]).mean())
+        return float(np.mean(rough)), float(np.mean(moved))
+
+    noise_rough, noise_moved = measured(SHIPPED)
+    x0_rough, x0_moved = measured(X0_MODEL)
+    assert noise_rough > 0.3 and noise_moved > 0.6, (noise_rough, noise_moved)
+    assert x0_rough < 0.06 and x0_moved < 0.3, (x0_rough, x0_moved)
+
+
+def test_prediction_type_travels_with_the_checkpoint(overfit, tmp_path):
+    """What the network predicts (the noise by default, or the clean sample) and whether it joins the
+    full-resolution skip are part of its checkpoint and set the planner's schedulers; checkpoints
+    written before either field existed are noise predictors without that skip, and load as such."""
+    root, _ = overfit
+    planner = DiffusionPlanner(root / "m.pt", "one-hot")
+    assert planner.mcfg.prediction == "epsilon" and not planner.mcfg.top_skip and planner.model.top is None
+    assert planner.scheduler.config.prediction_type == planner.first_scheduler.config.prediction_type == "epsilon"
+    small = dict(steps=5, batch_size=4, warmup_steps=1, log_every=5, down_dims=(16, 32), blocks=1, val_fraction=0.5)
+    train("one-hot", root / "ds", tmp_path / "x0.pt", TrainConfig(**small, top_skip=True, prediction="sample"),
+          progress=False)
+    x0 = DiffusionPlanner(tmp_path / "x0.pt", "one-hot")
+    assert x0.mcfg.top_skip and x0.model.top is not None
+    assert x0.scheduler.config.prediction_type == x0.first_scheduler.config.prediction_type == "sample"
+    arrays = load_arrays(root / "ds")
+    raw = x0._denoise(Task("x", arrays["start"][0], arrays["goal"][0], 1.0, []), 2)  # through the extra block
+    assert raw.shape == (2, x0.n, x0.mcfg.channels) and np.all(np.isfinite(raw))
+    train("one-hot", root / "ds", tmp_path / "eps.pt", TrainConfig(**small), progress=False)
+    blob = torch.load(tmp_path / "eps.pt", weights_only=True)
+    del blob["config"]["prediction"], blob["config"]["top_skip"]  # as an older checkpoint
+    torch.save(blob, tmp_path / "old.pt")
+    old = DiffusionPlanner(tmp_path / "old.pt", "one-hot")
+    assert old.mcfg.prediction == "epsilon" and not old.mcfg.top_skip and old.model.top is None
+    with pytest.raises(ValueError, match="prediction"):
+        TrainConfig.from_dict({"prediction": "v_prediction"})
 
 
 def test_planned_trajectories_are_validated(overfit):

@@ -3,6 +3,13 @@
 Global conditioning = [diffusion-step embedding, payload encoding, start, goal, (boxes)] (the paper
 uses the first two; start and goal are also inpainted; the boxes with `obstacle_cond`). Each residual block applies FiLM (per-channel scale
 and bias) from it, or a bias only with `film=False` (additive conditioning).
+
+Chi et al.'s up path joins the skips of every level but the first: the full-resolution features only
+reach the output through the stride-2 bottleneck. At this project's small widths (32 channels at full
+resolution for 22 predicted ones) the noise-predicting network stays worse than the trivial guess
+eps = x_t from t = 30 on (`benchmarks/sample_quality.py`). `top_skip` joins the first skip too (one
+more residual block at full resolution), and `prediction = "sample"` has the network predict the
+clean trajectory, which is smooth, instead of the noise.
 """
 
 from __future__ import annotations
@@ -29,6 +36,9 @@ class DiffusionConfig:
     n_groups: int = 8
     step_embed_dim: int = 128
     film: bool = True
+    top_skip: bool = False  # also join the full-resolution skip in the up path (see ConditionalUnet1D)
+    prediction: str = "epsilon"  # what the network predicts: "epsilon" (the noise) or "sample" (the clean x0);
+    # the defaults here are those of checkpoints written before either field existed
     num_train_timesteps: int = 100
     beta_schedule: str = "squaredcos_cap_v2"
 
@@ -49,6 +59,9 @@ class DiffusionConfig:
 
         return (self.step_embed_dim + self.payload_dim + (14 if self.endpoint_cond else 0)
                 + (SCENE_SLOTS * BOX_FEATURES if self.obstacle_cond else 0))
+
+
+PREDICTIONS = ("sample", "epsilon")
 
 
 class SinusoidalPosEmb(nn.Module):
@@ -120,6 +133,9 @@ class ConditionalUnet1D(nn.Module):
                 ConditionalResidualBlock1D(b * 2, a, cd, k, g, film),
                 *(ConditionalResidualBlock1D(a, a, cd, k, g, film) for _ in range(nb - 1)),
                 nn.ConvTranspose1d(a, a, 4, 2, 1)]))
+        top = cfg.down_dims[0]
+        self.top = (nn.ModuleList([ConditionalResidualBlock1D(2 * top, top, cd, k, g, film)]) if cfg.top_skip
+                    else None)
         self.final = nn.Sequential(Conv1dBlock(cfg.down_dims[0], cfg.down_dims[0], k, g),
                                    nn.Conv1d(cfg.down_dims[0], cfg.channels, 1))
 
@@ -142,6 +158,8 @@ class ConditionalUnet1D(nn.Module):
             for block in blocks:
                 x = block(x, g)
             x = upsample(x)
+        if self.top is not None:
+            x = self.top[0](torch.cat([x, skips.pop()], dim=1), g)
         return self.final(x).transpose(1, 2)
 
 

@@ -11,8 +11,9 @@ then the steps that turn a sample into a trajectory a robot can execute:
 4. one uniform time scaling: the duration is the model's own (its log-duration channel) unless
    velocity, acceleration or torque at the target payload need more (`core.retime.minimal_duration`).
 
-`DiffusionPlanner.plan` escalates, cheapest first: single-sample unguided tries with few steps, then
-guided best-of-K batches; every candidate is validated and the first valid one returned.
+`DiffusionPlanner.plan` escalates, cheapest first: single-sample unguided tries with few steps (through
+the checkpoint's sibling network that predicts the clean trajectory, `<name>-x0.pt`, when there is one),
+then guided best-of-K batches; every candidate is validated and the first valid one returned.
 """
 
 from __future__ import annotations
@@ -74,8 +75,10 @@ class SamplerConfig:
     # -1 = the spacing's own (DDPM's default: its 25 ancestral steps start near the end).
     # The pure noise they start from is denoised as if it were x_t at this step. At t=99 (alpha_bar 2.4e-7)
     # epsilon prediction gives x0 = (x - sqrt(1 - alpha_bar) eps) / sqrt(alpha_bar): any error in eps is
-    # amplified 2,000x and the clipped sample is noise. Valid first samples at 3 kg / 6 kg, two seeds, of
-    # 200 / 144 (benchmarks/first_try.py): from t = 99 133 / 75, t = 60 147 / 101, t = 30 150 / 106
+    # amplified 2,000x and the clipped sample is noise. Valid first samples at 3 / 6 / 9 kg, two seeds, of
+    # 200 / 144 / 78 (benchmarks/first_try.py): from t = 99 133 / 75 / 33, t = 60 147 / 101 / 50, t = 30
+    # 150 / 106 / 52. models/one-hot-x0.pt, which predicts x0: 176 / 115 / 62 from t = 30 (a top_skip variant
+    # of it: t = 99 169 / 112 / 59, t = 60 176 / 118 / 61, t = 30 184 / 126 / 62)
     candidates: int = 8  # K samples per batch (best-of-K)
     batches: int = 8  # batches of K tried before giving up (within the time budget)
     first_batch: int = 1  # size of the first tries: single samples, at batch-1 latency (0 = skip them)
@@ -101,6 +104,11 @@ class SamplerConfig:
     limit_passes: int = 3  # then paths past a position limit clipped and derived again, at most this often
     retime: bool = True
     screen_collisions: bool = True  # check each candidate's path for collisions before timing it
+    first_checkpoint: str = "auto"  # network of the first tries: "auto" = the checkpoint's sibling
+    # <name>-x0.pt when there is one (a network that predicts the clean trajectory: its samples are the data's
+    # own, mostly near-straight paths, valid first more often: 176 / 115 / 62 of 200 / 144 / 78 at 3 / 6 / 9 kg
+    # against 150 / 106 / 52), "" = the planner's own network, or a path. The batches always use the planner's
+    # own network, whose noise-like samples explore (README, "What carries the success").
     seed: int = 0
     jit: bool = True  # run the network as a frozen TorchScript trace (one per batch size): 1.2 ms against 2.3 ms eager
     mkldnn: bool = False  # oneDNN convolutions: measured slower at these sizes (batch 8: 11.8 ms a pass against
@@ -137,11 +145,13 @@ class DiffusionPlanner(Planner):
         self.name = f"diffusion-{self.cfg.scheduler}/{encoding}"
         self.time_budget_s = time_budget_s
         kw = dict(num_train_timesteps=self.mcfg.num_train_timesteps, beta_schedule=self.mcfg.beta_schedule,
-                  prediction_type="epsilon", clip_sample=True, timestep_spacing=self.cfg.timestep_spacing)
+                  prediction_type=self.mcfg.prediction, clip_sample=True, timestep_spacing=self.cfg.timestep_spacing)
         make = DDIMScheduler if self.cfg.scheduler == "ddim" else DDPMScheduler
         self.scheduler = make(**kw)  # the batches
         self.scheduler.set_timesteps(self.cfg.n_steps)
-        self.first_scheduler = make(**{**kw, **self._starting_at(self.cfg.first_start_step, self.cfg.n_first_steps)})
+        self.first_model, first_prediction = self._first_network(path)
+        self.first_scheduler = make(**{**kw, "prediction_type": first_prediction,
+                                       **self._starting_at(self.cfg.first_start_step, self.cfg.n_first_steps)})
         self.first_scheduler.set_timesteps(self.cfg.n_first_steps)
         self.dynamics = PayloadDynamics()
         self.validator = Validator(self.dynamics)
@@ -151,7 +161,7 @@ class DiffusionPlanner(Planner):
             raise ValueError(f"repair_joint_weights must be 7 positive numbers, got {self.cfg.repair_joint_weights!r}")
         self._torch_dyn = None
         self.generator = torch.Generator().manual_seed(self.cfg.seed)
-        self._nets: dict[int, torch.nn.Module] = {}
+        self._nets: dict[tuple[bool, int], torch.nn.Module] = {}  # (first tries?, batch size) -> network
         n = self.mcfg.horizon
         self.n = n
         lo, hi = self.norm.lo, self.norm.hi
@@ -175,17 +185,38 @@ class DiffusionPlanner(Planner):
                              f"(needs {(steps - 1) * ratio} <= start < {self.mcfg.num_train_timesteps})")
         return {"timestep_spacing": "leading", "steps_offset": offset}
 
+    def _first_network(self, path: Path) -> tuple[torch.nn.Module, str]:
+        """The first tries' network (`SamplerConfig.first_checkpoint`) and what it predicts. It must read
+        the same conditioning and normalization as the planner's own."""
+        choice = self.cfg.first_checkpoint
+        first = path.with_name(f"{path.stem}-x0.pt") if choice == "auto" else (Path(choice) if choice else None)
+        if first is None or (choice == "auto" and not first.exists()) or first.resolve() == path.resolve():
+            return self.model, self.mcfg.prediction
+        model, mcfg, norm, _ = load_checkpoint(first)
+        same = (base_encoding(mcfg.encoding) == base_encoding(self.mcfg.encoding) and mcfg.horizon == self.mcfg.horizon
+                and mcfg.channels == self.mcfg.channels and mcfg.global_cond_dim == self.mcfg.global_cond_dim
+                and np.allclose(norm.lo, self.norm.lo) and np.allclose(norm.hi, self.norm.hi))
+        if not same:
+            raise ValueError(f"first-try checkpoint {first} does not match {path} (encoding, horizon, channels, "
+                             f"conditioning and normalization must be the same)")
+        return model, mcfg.prediction
+
     def prepare(self) -> None:
         torch.set_num_threads(1)  # one intra-op thread: latency is per-op overhead, and it never oversubscribes
-        for k in {self.cfg.first_batch, self.cfg.candidates} - {0}:
-            self._net(k)
+        if self.cfg.first_batch:
+            self._net(self.cfg.first_batch, first=True)
+        if self.cfg.candidates:
+            self._net(self.cfg.candidates)
 
-    def _net(self, k: int):
-        """The network for batches of k: the module itself, or its frozen TorchScript trace (built once
-        per batch size, outside any timed planning when `prepare` ran)."""
+    def _net(self, k: int, first: bool = False):
+        """The network for batches of k (the first tries' one with `first`): the module itself, or its
+        frozen TorchScript trace (built once per network and batch size, outside any timed planning when
+        `prepare` ran)."""
+        model = self.first_model if first else self.model
         if not self.cfg.jit:
-            return self.model
-        if k not in self._nets:
+            return model
+        key = (first, k)
+        if key not in self._nets:
             example = (torch.zeros(k, self.n, self.mcfg.channels), torch.zeros(k, dtype=torch.long),
                        torch.zeros(k, self.mcfg.global_cond_dim - self.mcfg.step_embed_dim))
             # TorchScript is deprecated in favour of torch.compile, whose first call compiles C++ for tens
@@ -193,11 +224,11 @@ class DiffusionPlanner(Planner):
             try:
                 with torch.no_grad(), warnings.catch_warnings():
                     warnings.simplefilter("ignore", DeprecationWarning)
-                    self._nets[k] = torch.jit.freeze(torch.jit.trace(self.model.eval(), example, check_trace=False))
+                    self._nets[key] = torch.jit.freeze(torch.jit.trace(model.eval(), example, check_trace=False))
             except Exception as exc:  # noqa: BLE001 - any tracing failure leaves the exact eager module
                 warnings.warn(f"TorchScript tracing failed ({type(exc).__name__}: {exc}); running the network eager")
-                self._nets[k] = self.model
-        return self._nets[k]
+                self._nets[key] = model
+        return self._nets[key]
 
     # ------------------------------------------------------------------ sampling
     def _inpaint(self, x: torch.Tensor, ends: torch.Tensor) -> torch.Tensor:
@@ -225,8 +256,9 @@ class DiffusionPlanner(Planner):
         ends = torch.stack([torch.cat([start_n, self._zero_n]), torch.cat([goal_n, self._zero_n])])
         x = torch.randn((k, self.n, self.mcfg.channels), generator=self.generator)
         x = self._inpaint(x, ends)
-        boxes = boxes_tensor(list(task.obstacles)) if guide and self.cfg.guidance_beta > 0 else None
-        net = self._net(k)
+        guided = guide and self.cfg.guidance_beta > 0 and len(task.obstacles) > 0  # no boxes, nothing to avoid
+        boxes = boxes_tensor(list(task.obstacles)) if guided else None
+        net = self._net(k, first)
         scheduler = self.first_scheduler if first else self.scheduler
         for ts in scheduler.timesteps:
             with _mkldnn(self.cfg.mkldnn):
