@@ -2,8 +2,8 @@
 
 The network predicts the noise (`prediction: epsilon`, the paper's) or the clean trajectory x0
 (`sample`) from the noised trajectory, with diffusers' DDPMScheduler adding the noise; AdamW, cosine
-schedule with warm-up, EMA weights (diffusers' EMAModel). The checkpoint holds the EMA weights, the model config, the normalization and
-the training record; loss curves go to a CSV that DVC plots.
+schedule with warm-up, EMA weights (diffusers' EMAModel). The checkpoint holds the EMA weights, the
+model config, the normalization and the training record; loss curves go to a CSV that DVC plots.
 """
 
 from __future__ import annotations

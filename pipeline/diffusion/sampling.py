@@ -77,8 +77,8 @@ class SamplerConfig:
     # epsilon prediction gives x0 = (x - sqrt(1 - alpha_bar) eps) / sqrt(alpha_bar): any error in eps is
     # amplified 2,000x and the clipped sample is noise. Valid first samples at 3 / 6 / 9 kg, two seeds, of
     # 200 / 144 / 78 (benchmarks/first_try.py): from t = 99 133 / 75 / 33, t = 60 147 / 101 / 50, t = 30
-    # 150 / 106 / 52. models/one-hot-x0.pt, which predicts x0: 176 / 115 / 62 from t = 30 (a top_skip variant
-    # of it: t = 99 169 / 112 / 59, t = 60 176 / 118 / 61, t = 30 184 / 126 / 62)
+    # 150 / 106 / 52. models/one-hot-x0.pt (the first tries' network by default), which predicts x0 and has no
+    # such amplification: t = 99 168 / 112 / 61, t = 60 174 / 116 / 61, t = 30 176 / 115 / 62
     candidates: int = 8  # K samples per batch (best-of-K)
     batches: int = 8  # batches of K tried before giving up (within the time budget)
     first_batch: int = 1  # size of the first tries: single samples, at batch-1 latency (0 = skip them)
