@@ -26,11 +26,11 @@ import torch
 
 
 def held_out(record: dict, n_rows: int) -> np.ndarray:
-    """Row indices of the training run's validation split (same permutation as `pipeline.train`)."""
+    """Row indices of the training run's validation split (`pipeline.train.split_rows` with its seed)."""
+    from pipeline.train import split_rows
+
     cfg = record.get("train_config", {})
-    rng = np.random.default_rng(cfg.get("seed", 0))
-    perm = rng.permutation(n_rows)
-    return perm[: max(1, int(n_rows * cfg.get("val_fraction", 0.05)))]
+    return split_rows(np.random.default_rng(cfg.get("seed", 0)), n_rows, cfg.get("val_fraction", 0.05))[0]
 
 
 def roughness(q: np.ndarray) -> float:
@@ -60,11 +60,12 @@ def main() -> None:
     for path in args.checkpoints:
         model, mcfg, norm, record = load_checkpoint(path)
         ds = TrajectoryDataset(arrays, normalizer=norm, obstacle_cond=mcfg.obstacle_cond)
-        rows = torch.from_numpy(held_out(record, len(ds))[: args.n])
+        val_rows = held_out(record, len(ds))
+        rows = torch.from_numpy(val_rows[: args.n])
         x0, ends, labels = ds.x[rows], ds.ends[rows], ds.label[rows]
         cond = make_cond(mcfg.encoding, labels, ends, np.random.default_rng(0), mcfg.endpoint_cond)
         sched = DDPMScheduler(num_train_timesteps=mcfg.num_train_timesteps, beta_schedule=mcfg.beta_schedule,
-                              prediction_type="epsilon", clip_sample=True)
+                              prediction_type=mcfg.prediction, clip_sample=True)  # add_noise and alphas only
         gen = torch.Generator().manual_seed(0)
         mse = {}
         for t in (1, 10, 30, 60, 99):
@@ -86,7 +87,7 @@ def main() -> None:
         planner = DiffusionPlanner(checkpoint=path, encoding=record.get("encoding", mcfg.encoding),
                                    config=SamplerConfig(seed=0))
         planner.prepare()
-        picks = held_out(record, len(ds))[: args.samples]
+        picks = val_rows[: args.samples]
         sampled = {"first tries (1 step from t=30)": True, "batches (5 trailing steps)": False}
         rough = {"data": round(roughness(ds.x[torch.from_numpy(picks)][..., :7].numpy()), 4)}
         moved = {}

@@ -61,7 +61,7 @@ def main() -> None:
         times.setdefault("network pass", []).append(time.perf_counter() - t0)
         return out
 
-    planner._nets[(True, 1)] = network
+    planner._nets.update({key: network for key, value in planner._nets.items() if value is net})
     timed(sampling, "endpoint_payload_failure", "endpoint check")
     timed(sampling, "first_collision", "collision screen")
     timed(sampling, "minimal_duration", "time scaling")

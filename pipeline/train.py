@@ -45,6 +45,10 @@ class TrainConfig:
     obstacle_cond: bool = False  # condition on the scene's boxes as well (needs endpoint_cond)
     threads: int = 1  # one intra-op thread: oversubscribed OpenMP threads slow training by 10x or more here
 
+    def __post_init__(self):
+        if self.prediction not in PREDICTIONS:
+            raise ValueError(f"train: prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
+
     @classmethod
     def from_dict(cls, raw: dict) -> "TrainConfig":
         known = set(cls.__dataclass_fields__)
@@ -57,9 +61,14 @@ class TrainConfig:
         cfg = cls(**raw)
         if cfg.steps < 1 or cfg.batch_size < 1 or cfg.lr <= 0:
             raise ValueError("params train: steps, batch_size and lr must be positive")
-        if cfg.prediction not in PREDICTIONS:
-            raise ValueError(f"params train: prediction must be one of {PREDICTIONS}, got {cfg.prediction!r}")
         return cfg
+
+
+def split_rows(rng: np.random.Generator, n: int, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """(validation rows, training rows) of n: a permutation by `rng`, its first fraction held out."""
+    perm = rng.permutation(n)
+    n_val = max(1, int(n * val_fraction))
+    return perm[:n_val], perm[n_val:]
 
 
 def make_cond(encoding: str, labels: torch.Tensor, ends: torch.Tensor, rng: np.random.Generator,
@@ -81,9 +90,7 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
     rng = np.random.default_rng(cfg.seed)
     arrays = load_arrays(dataset_dir)
     n = len(arrays["t"])
-    perm = rng.permutation(n)
-    n_val = max(1, int(n * cfg.val_fraction))
-    val_idx, train_idx = perm[:n_val], perm[n_val:]
+    val_idx, train_idx = split_rows(rng, n, cfg.val_fraction)
     if cfg.obstacle_cond and not cfg.endpoint_cond:
         raise ValueError("params train: obstacle_cond needs endpoint_cond")
     full = TrajectoryDataset(arrays, obstacle_cond=cfg.obstacle_cond)
@@ -95,8 +102,6 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
     model = ConditionalUnet1D(model_cfg)
     scheduler = DDPMScheduler(num_train_timesteps=model_cfg.num_train_timesteps, beta_schedule=model_cfg.beta_schedule,
                               prediction_type=model_cfg.prediction, clip_sample=True)
-    if cfg.prediction not in PREDICTIONS:
-        raise ValueError(f"train: prediction must be one of {PREDICTIONS}, got {cfg.prediction!r}")
     target_noise = cfg.prediction == "epsilon"
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     lr_sched = get_cosine_schedule_with_warmup(opt, cfg.warmup_steps, cfg.steps)

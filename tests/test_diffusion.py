@@ -151,6 +151,7 @@ def test_first_try_network_is_the_sibling_x0_checkpoint_when_there_is_one(overfi
     root, _ = overfit
     own = DiffusionPlanner(root / "m.pt", "one-hot")  # no sibling
     assert own.first_model is own.model and own.first_scheduler.config.prediction_type == "epsilon"
+    assert own._net(1, first=True) is own._net(1)  # one network, one trace
     small = dict(steps=5, batch_size=4, warmup_steps=1, log_every=5, down_dims=(16, 32), blocks=1, val_fraction=0.5)
     (tmp_path / "m.pt").write_bytes((root / "m.pt").read_bytes())
     train("one-hot", root / "ds", tmp_path / "m-x0.pt", TrainConfig(**small, prediction="sample"), progress=False)

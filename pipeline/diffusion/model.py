@@ -134,8 +134,7 @@ class ConditionalUnet1D(nn.Module):
                 *(ConditionalResidualBlock1D(a, a, cd, k, g, film) for _ in range(nb - 1)),
                 nn.ConvTranspose1d(a, a, 4, 2, 1)]))
         top = cfg.down_dims[0]
-        self.top = (nn.ModuleList([ConditionalResidualBlock1D(2 * top, top, cd, k, g, film)]) if cfg.top_skip
-                    else None)
+        self.top = ConditionalResidualBlock1D(2 * top, top, cd, k, g, film) if cfg.top_skip else None
         self.final = nn.Sequential(Conv1dBlock(cfg.down_dims[0], cfg.down_dims[0], k, g),
                                    nn.Conv1d(cfg.down_dims[0], cfg.channels, 1))
 
@@ -159,7 +158,7 @@ class ConditionalUnet1D(nn.Module):
                 x = block(x, g)
             x = upsample(x)
         if self.top is not None:
-            x = self.top[0](torch.cat([x, skips.pop()], dim=1), g)
+            x = self.top(torch.cat([x, skips.pop()], dim=1), g)
         return self.final(x).transpose(1, 2)
 
 

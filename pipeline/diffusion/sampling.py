@@ -161,7 +161,7 @@ class DiffusionPlanner(Planner):
             raise ValueError(f"repair_joint_weights must be 7 positive numbers, got {self.cfg.repair_joint_weights!r}")
         self._torch_dyn = None
         self.generator = torch.Generator().manual_seed(self.cfg.seed)
-        self._nets: dict[tuple[bool, int], torch.nn.Module] = {}  # (first tries?, batch size) -> network
+        self._nets: dict[tuple[bool, int], torch.nn.Module] = {}  # (the first tries' own network?, batch size)
         n = self.mcfg.horizon
         self.n = n
         lo, hi = self.norm.lo, self.norm.hi
@@ -215,7 +215,7 @@ class DiffusionPlanner(Planner):
         model = self.first_model if first else self.model
         if not self.cfg.jit:
             return model
-        key = (first, k)
+        key = (model is not self.model, k)  # one trace per network: without a sibling both are the same
         if key not in self._nets:
             example = (torch.zeros(k, self.n, self.mcfg.channels), torch.zeros(k, dtype=torch.long),
                        torch.zeros(k, self.mcfg.global_cond_dim - self.mcfg.step_embed_dim))
@@ -262,8 +262,8 @@ class DiffusionPlanner(Planner):
         scheduler = self.first_scheduler if first else self.scheduler
         for ts in scheduler.timesteps:
             with _mkldnn(self.cfg.mkldnn):
-                eps = net(x, ts.expand(k), cond)
-            x = scheduler.step(eps, ts, x, generator=self.generator, return_dict=False)[0]
+                pred = net(x, ts.expand(k), cond)  # the noise or x0, as the scheduler's prediction_type says
+            x = scheduler.step(pred, ts, x, generator=self.generator, return_dict=False)[0]
             if boxes is not None:
                 x = self._guide(x, boxes)
             if self.cfg.torque_beta > 0:
