@@ -1,4 +1,4 @@
-"""Ablations of the diffusion planner: post-processing steps, collision guidance, best-of-K.
+"""Ablations of the diffusion planner: post-processing steps, collision guidance and avoidance, best-of-K.
 
     python benchmarks/diffusion_ablation.py [--tasks reports/eval/tasks.json] [--n 60] [--models models]
 
@@ -17,11 +17,12 @@ import numpy as np
 
 
 VARIANTS = {
-    "raw sample (model's duration)": dict(project=False, retime=False, repair_steps=0),
-    "projection only": dict(project=True, retime=False, repair_steps=0),
-    "time scaling only": dict(project=False, retime=True, repair_steps=0),
-    "projection + time scaling": dict(project=True, retime=True, repair_steps=0),
-    "+ static-torque repair (default)": dict(project=True, retime=True),
+    "raw sample (model's duration)": dict(project=False, retime=False, repair_steps=0, avoid_steps=0),
+    "projection only": dict(project=True, retime=False, repair_steps=0, avoid_steps=0),
+    "time scaling only": dict(project=False, retime=True, repair_steps=0, avoid_steps=0),
+    "projection + time scaling": dict(project=True, retime=True, repair_steps=0, avoid_steps=0),
+    "+ static-torque repair": dict(project=True, retime=True, avoid_steps=0),
+    "+ collision avoidance (default)": dict(project=True, retime=True),
     "default without re-derived derivatives": dict(project=True, retime=True, rederive=False),
     "default, no collision guidance": dict(project=True, retime=True, guidance_beta=0.0),
     "default + torque guidance in the loop": dict(project=True, retime=True, torque_beta=2.0),

@@ -79,6 +79,7 @@ def main() -> None:
             "K=8 batches only": (args.checkpoint[0], SamplerConfig(first_batch=0)),
             "first round one batch of 2": (args.checkpoint[0], SamplerConfig(first_batch=2, first_tries=1)),
             "no collision screening before timing": (args.checkpoint[0], SamplerConfig(screen_collisions=False)),
+            "no collision avoidance in the batches": (args.checkpoint[0], SamplerConfig(avoid_steps=0)),
             "oneDNN convolutions": (args.checkpoint[0], SamplerConfig(mkldnn=True)),
             "first tries through the checkpoint's own network (no -x0 sibling)":
                 (args.checkpoint[0], SamplerConfig(first_checkpoint="")),

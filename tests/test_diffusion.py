@@ -195,6 +195,58 @@ def test_noise_predictor_samples_noise_and_the_x0_predictor_samples_paths():
     assert x0_rough < 0.06 and x0_moved < 0.3, (x0_rough, x0_moved)
 
 
+@pytest.fixture(scope="module")
+def wedged_task():
+    """e2025-00022 of the benchmark at 3 kg: its start sits between two boxes (5% of straight 0.2 rad moves
+    from it are free), and the batches' sampled paths all collide within the first 15% of the path."""
+    from pipeline.core.tasks import load_tasks
+
+    return next(t for t in load_tasks(EVAL_TASKS) if t.id == "e2025-00022").with_payload(3.0)
+
+
+@pytest.mark.skipif(not EVAL_TASKS.exists(), reason="benchmark tasks missing")
+def test_collision_avoidance_moves_colliding_paths_out_and_leaves_the_endpoints(wedged_task):
+    from pipeline.core.robot import Q_MAX, Q_MIN
+    from pipeline.core.validity import first_collision
+    from pipeline.diffusion.sampling import _covariant_metric
+
+    task = wedged_task
+    planner = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=0))
+    raw = planner._denoise(task, 8)
+    q = planner._rederived(task, project_profile(raw[..., :7], raw[..., 7:14], raw[..., 14:21], task.start,
+                                                 task.goal, planner._scales)[0])[0]
+    assert all(first_collision(task, path) >= 0 for path in q)
+    moved = planner._avoid(q, task)
+    assert np.array_equal(moved[:, 0], q[:, 0]) and np.array_equal(moved[:, -1], q[:, -1])
+    assert np.all(moved >= Q_MIN) and np.all(moved <= Q_MAX)
+    free = sum(first_collision(task, path) < 0 for path in moved)
+    assert free >= 3, free
+    one_step = np.abs(planner._avoid(q, task, deadline=0.0) - q).max()  # a passed deadline: one step, then stop
+    assert 0.5 * planner.cfg.avoid_step_rad < one_step <= planner.cfg.avoid_step_rad + 1e-6, one_step
+    # the covariant step bends the whole path: a push on one state moves its neighbours smoothly
+    bump = _covariant_metric(64).numpy()[:, 20]
+    assert bump.argmax() == 20 and bump[10] > 0.3 * bump[20] and np.all(np.abs(np.diff(bump, 2)) < 0.05)
+
+
+@pytest.mark.skipif(not EVAL_TASKS.exists(), reason="benchmark tasks missing")
+def test_batches_solve_the_wedged_start_only_with_collision_avoidance(wedged_task):
+    """Without the avoidance the planner's 66 candidates all collide (measured: 0 valid of 2,400 batch
+    samples at seed 5); with it the task is solved at each seed tried (4 of 4, within 5-14 candidates),
+    and the trajectory is valid and collision-free by the exhaustive pair check."""
+    from pipeline.core.scene import cached_scene, densify
+
+    task = wedged_task
+    validator = Validator()
+    for seed in (0, 1):
+        off = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=seed, avoid_steps=0)).plan(task, time.perf_counter() + 60)
+        assert off.trajectory is None and "6.7" in off.failure, off.failure
+        on = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=seed)).plan(task, time.perf_counter() + 60)
+        traj = on.trajectory
+        assert traj is not None, on.failure
+        assert validator.check(task, traj.t, traj.q, traj.qd, traj.qdd).valid
+        assert not cached_scene(tuple(task.obstacles)).in_collision_batch_exhaustive(densify(traj.q)).any()
+
+
 def test_prediction_type_travels_with_the_checkpoint(overfit, tmp_path):
     """What the network predicts (the noise by default, or the clean sample) and whether it joins the
     full-resolution skip are part of its checkpoint and set the planner's schedulers; checkpoints

@@ -7,7 +7,9 @@ then the steps that turn a sample into a trajectory a robot can execute:
    past a joint limit clipped and derived again);
 2. a static-torque repair of the paths that cannot hold the payload at rest somewhere inside;
 3. a collision screen of the path (SPEC 6.7 on the positions, which the time scaling leaves alone;
-   remembered, so the validator does not repeat it);
+   remembered, so the validator does not repeat it); in the batches, the colliding paths are then moved
+   out of collision by covariant gradient descent on the sphere model's penetration (CHOMP's smoothed
+   gradient, `SamplerConfig.avoid_steps`) and screened again;
 4. one uniform time scaling: the duration is the model's own (its log-duration channel) unless
    velocity, acceleration or torque at the target payload need more (`core.retime.minimal_duration`).
 
@@ -104,6 +106,14 @@ class SamplerConfig:
     limit_passes: int = 3  # then paths past a position limit clipped and derived again, at most this often
     retime: bool = True
     screen_collisions: bool = True  # check each candidate's path for collisions before timing it
+    avoid_steps: int = 60  # steps of the batches' collision avoidance (0 = off): a candidate whose path
+    # collides descends the sphere model's penetration (`guidance_margin_m`) along the covariant gradient
+    # (CHOMP's: the gradient smoothed by the inverse of the paths' squared second differences, so a step
+    # bends the whole path, not single states) until its path is free (checked exactly) or the steps run
+    # out. The guidance inside the denoising pushes single rows of a noise-like sample, which the
+    # projection then averages away (guidance_beta 0.05 to 0.5 gave identical results)
+    avoid_step_rad: float = 0.03  # largest joint change of any state per avoidance step
+    avoid_check_every: int = 10  # exact collision checks of the candidates still colliding, every this many steps
     first_checkpoint: str = "auto"  # network of the first tries: "auto" = the checkpoint's sibling
     # <name>-x0.pt when there is one (a network that predicts the clean trajectory: its samples are the data's
     # own, mostly near-straight paths, valid first more often: 176 / 115 / 62 of 200 / 144 / 78 at 3 / 6 / 9 kg
@@ -127,6 +137,17 @@ class SamplerConfig:
         if self.first_start is None:
             return 30 if self.scheduler == "ddim" else None
         return None if self.first_start < 0 else self.first_start
+
+
+@functools.lru_cache(maxsize=4)
+def _covariant_metric(n: int) -> torch.Tensor:
+    """CHOMP's smoothing of a gradient on the N - 2 interior states of a path: the inverse of the
+    squared second-difference matrix (endpoints fixed), scaled to a largest entry of 1."""
+    second = np.zeros((n, n))
+    for i in range(1, n - 1):
+        second[i, i - 1:i + 2] = (1.0, -2.0, 1.0)
+    inv = np.linalg.inv((second.T @ second)[1:-1, 1:-1] + 1e-3 * np.eye(n - 2))
+    return torch.tensor(inv / np.abs(inv).max(), dtype=torch.float32)
 
 
 class DiffusionPlanner(Planner):
@@ -346,10 +367,42 @@ class DiffusionPlanner(Planner):
                 tau[rows] = self.dynamics.static_torque(flat[rows], m)
         return q
 
-    def to_trajectories(self, task: Task, raw: np.ndarray) -> Iterator[Trajectory | str]:
+    def _avoid(self, q: np.ndarray, task: Task, deadline: float = np.inf) -> np.ndarray:
+        """The paths q (B, N, 7) moved out of collision where the descent finds a way (`avoid_steps`):
+        covariant gradient steps on the sphere model's penetration of the boxes, each scaled so that no
+        joint of any state moves more than `avoid_step_rad`, endpoints fixed, positions clamped to the
+        joint limits; every `avoid_check_every` steps the paths now free (SPEC 6.7, exact) stop moving.
+        Stops early at `deadline` (time.perf_counter)."""
+        q = np.array(q, dtype=float)
+        boxes = boxes_tensor(list(task.obstacles))
+        smooth = _covariant_metric(self.n)
+        lo, hi = torch.tensor(Q_MIN, dtype=torch.float32), torch.tensor(Q_MAX, dtype=torch.float32)
+        active = np.arange(len(q))
+        inner = torch.tensor(q[:, 1:-1], dtype=torch.float32)
+        ends = torch.tensor(q[:, [0, -1]], dtype=torch.float32)
+        for step in range(self.cfg.avoid_steps):
+            with torch.enable_grad():
+                x = inner[active].requires_grad_(True)
+                path = torch.cat([ends[active, :1], x, ends[active, 1:]], dim=1)
+                cost = collision_cost(self.torch_panda, path, boxes, self.cfg.guidance_margin_m).sum()
+                (grad,) = torch.autograd.grad(cost, x)
+            move = torch.einsum("ij,bjk->bik", smooth, grad)
+            move *= self.cfg.avoid_step_rad / move.abs().amax(dim=(1, 2), keepdim=True).clamp(min=1e-12)
+            inner[active] = torch.maximum(torch.minimum(x.detach() - move, hi), lo)
+            last = step + 1 == self.cfg.avoid_steps or time.perf_counter() >= deadline
+            if last or (step + 1) % self.cfg.avoid_check_every == 0:
+                q[active, 1:-1] = inner[active].numpy()
+                active = np.array([i for i in active if first_collision(task, q[i]) >= 0], dtype=int)
+                if len(active) == 0 or last:
+                    break
+        return q
+
+    def to_trajectories(self, task: Task, raw: np.ndarray, avoid_until: float | None = None) -> Iterator[Trajectory | str]:
         """The candidates of a sampled batch as trajectories, in order, or why a candidate was dropped:
         projection and the repair run on the whole batch at once; each candidate's path is screened for
-        collisions (SPEC 6.7, remembered for the validator) and timed only when the caller reaches it."""
+        collisions (SPEC 6.7, remembered for the validator) and timed only when the caller reaches it.
+        With `avoid_until` (a time.perf_counter deadline) the colliding candidates come last, moved out of
+        collision by `_avoid` first."""
         q, dq, ddq, log_t = raw[..., :7], raw[..., 7:14], raw[..., 14:21], raw[..., 21]
         durations = np.exp(np.mean(log_t, axis=-1))
         if self.cfg.project:
@@ -364,7 +417,23 @@ class DiffusionPlanner(Planner):
                     q[out], dq[out], ddq[out] = self._rederived(task, np.clip(q[out], Q_MIN, Q_MAX))
         if self.cfg.repair_steps:
             q, dq, ddq = self._repaired_profiles(task, q, dq, ddq)
-        return (self._timed(task, q[i], dq[i], ddq[i], durations[i]) for i in range(len(q)))
+        if avoid_until is None or not self.cfg.avoid_steps or not len(task.obstacles):
+            return (self._timed(task, q[i], dq[i], ddq[i], durations[i]) for i in range(len(q)))
+        return self._avoiding(task, q, dq, ddq, durations, avoid_until)
+
+    def _avoiding(self, task: Task, q, dq, ddq, durations, deadline: float) -> Iterator[Trajectory | str]:
+        """`to_trajectories` with collision avoidance: the candidates whose path is free first, then,
+        only when none of them was taken, the colliding ones moved out of collision (`_avoid`)."""
+        colliding = []
+        for i in range(len(q)):
+            if first_collision(task, q[i]) >= 0:
+                colliding.append(i)
+            else:
+                yield self._timed(task, q[i], dq[i], ddq[i], durations[i])
+        if colliding:
+            moved = self._rederived(task, self._avoid(q[colliding], task, deadline))
+            for j, i in enumerate(colliding):
+                yield self._timed(task, moved[0][j], moved[1][j], moved[2][j], durations[i])
 
     def _repaired_profiles(self, task: Task, q, dq, ddq):
         """Repair only the candidates whose static torque exceeds REPAIR_LIMIT_SCALE x the limits inside
@@ -415,7 +484,8 @@ class DiffusionPlanner(Planner):
                 break
             is_first = batch < len(first)
             guide = not is_first or self.cfg.first_guidance
-            for traj in self.to_trajectories(task, self._denoise(task, size, guide, is_first, conditioning)):
+            raw = self._denoise(task, size, guide, is_first, conditioning)
+            for traj in self.to_trajectories(task, raw, avoid_until=None if is_first else deadline):
                 tried += 1
                 if isinstance(traj, str):
                     last = traj
