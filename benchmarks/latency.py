@@ -3,7 +3,7 @@ time scaling and validation) beside toppra-torque, in the same run.
 
     python benchmarks/latency.py [--tasks reports/eval/tasks.json] [--n 50] [--payload 3 6 9]
                                  [--checkpoint models/one-hot.pt [more.pt ...]] [--budget 2] [--levers]
-                                 [--out FILE]
+                                 [--interleave] [--out FILE]
 
 Several checkpoints are measured one after the other in the same run (the default sampler each; the
 first checkpoint's name is the headline row). With --levers, variants of the diffusion planner measure the levers: the default (DDIM, two single-sample unguided
@@ -12,7 +12,8 @@ batches on the trailing schedule), first tries from t=99 or t=60, more steps on 
 try, best-of-8 from the start, a first round of one batch of 2, no collision screening of paths
 before their time scaling, oneDNN convolutions, first tries through the checkpoint's own network
 instead of its -x0 sibling, and the same pipeline around randomly initialized networks (what the
-networks add). torch runs with one intra-op thread. Prints a JSON report (median / p90 / mean ms and
+networks add). The planners run one after the other over all tasks, or with --interleave task by
+task (each keeps its own random stream). torch runs with one intra-op thread. Prints a JSON report (median / p90 / mean ms and
 success, and the median over the solved tasks) and writes it to --out.
 """
 
@@ -24,18 +25,34 @@ import json
 import numpy as np
 
 
-def measure(planner, tasks, validator) -> dict:
-    from pipeline.planners.base import run_task
-
-    planner.prepare()
-    run_task(planner, tasks[0], validator)  # warm-up (allocations, lazy imports)
-    rows = [run_task(planner, t, validator) for t in tasks]
+def summary(rows) -> dict:
     ms = np.array([r["plan_time_s"] for r in rows]) * 1e3
     ok = np.array([r["success"] for r in rows], dtype=bool)
     return {"median_ms": round(float(np.median(ms)), 2), "p90_ms": round(float(np.percentile(ms, 90)), 2),
             "mean_ms": round(float(ms.mean()), 2), "success_rate": round(float(ok.mean()), 4),
             # over the tasks it solved: at 9 kg most tasks are endpoint rejections, which set the median above
             "median_success_ms": round(float(np.median(ms[ok])), 2) if ok.any() else None}
+
+
+def measure(planners: dict, tasks, validator, interleave: bool = False) -> dict:
+    """Every planner on every task: one planner after the other over all tasks (as the evaluation
+    runs them: each plans back to back), or with `interleave` task by task (all planners on the first
+    task, then on the second, ...), so that a slow spell of the machine falls on all of them alike but
+    each plan starts after the others' work (caches cold, the core possibly clocked down). Each
+    planner keeps its own random stream either way."""
+    from pipeline.planners.base import run_task
+
+    rows = {name: [] for name in planners}
+    for name, planner in planners.items():
+        planner.prepare()
+        run_task(planner, tasks[0], validator)  # warm-up (allocations, lazy imports)
+        if not interleave:
+            rows[name] = [run_task(planner, t, validator) for t in tasks]
+    if interleave:
+        for task in tasks:
+            for name, planner in planners.items():
+                rows[name].append(run_task(planner, task, validator))
+    return {name: summary(r) for name, r in rows.items()}
 
 
 UNTRAINED = "untrained networks (weights N(0, 0.05^2)), same pipeline"
@@ -49,6 +66,8 @@ def main() -> None:
     ap.add_argument("--checkpoint", nargs="+", default=["models/one-hot.pt"])
     ap.add_argument("--budget", type=float, default=2.0, help="seconds per task, every method (the evaluation's)")
     ap.add_argument("--levers", action="store_true", help="also the variants of the diffusion planner")
+    ap.add_argument("--interleave", action="store_true",
+                    help="run the planners task by task instead of one after the other (see measure)")
     ap.add_argument("--out", default=None, help="also write the JSON report here")
     args = ap.parse_args()
     import torch
@@ -89,17 +108,17 @@ def main() -> None:
               "torch_threads": 1, "payloads": {}}
     for payload in args.payload:
         tasks = [t.with_payload(payload) for t in load_tasks(args.tasks)[: args.n]]
-        res = {}
+        planners = {}
         for name, (ckpt, cfg) in variants.items():
-            planner = DiffusionPlanner(ckpt, "one-hot", cfg, args.budget)
+            planners[name] = DiffusionPlanner(ckpt, "one-hot", cfg, args.budget)
             if name == UNTRAINED:  # as benchmarks/first_try.py --untrained
                 torch.manual_seed(0)
-                for prm in [*planner.model.parameters(), *planner.first_model.parameters()]:
+                for prm in [*planners[name].model.parameters(), *planners[name].first_model.parameters()]:
                     torch.nn.init.normal_(prm, std=0.05)
-            res[name] = measure(planner, tasks, validator)
-            print(f"{payload:g} kg", name, res[name], flush=True)
-        res["toppra-torque"] = measure(ToppraTorque(time_budget_s=args.budget), tasks, validator)
-        print(f"{payload:g} kg toppra-torque", res["toppra-torque"], flush=True)
+        planners["toppra-torque"] = ToppraTorque(time_budget_s=args.budget)
+        res = measure(planners, tasks, validator, args.interleave)
+        for name, r in res.items():
+            print(f"{payload:g} kg", name, r, flush=True)
         res["diffusion_over_toppra_median"] = round(res[default]["median_ms"] / res["toppra-torque"]["median_ms"], 3)
         if res[default]["median_success_ms"] and res["toppra-torque"]["median_success_ms"]:
             res["diffusion_over_toppra_median_success"] = round(

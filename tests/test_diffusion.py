@@ -216,13 +216,15 @@ def test_collision_avoidance_moves_colliding_paths_out_and_leaves_the_endpoints(
     q = planner._rederived(task, project_profile(raw[..., :7], raw[..., 7:14], raw[..., 14:21], task.start,
                                                  task.goal, planner._scales)[0])[0]
     assert all(first_collision(task, path) >= 0 for path in q)
-    moved = planner._avoid(q, task)
-    assert np.array_equal(moved[:, 0], q[:, 0]) and np.array_equal(moved[:, -1], q[:, -1])
-    assert np.all(moved >= Q_MIN) and np.all(moved <= Q_MAX)
+    moved, dq, ddq = planner._avoid(q, task)
+    assert np.allclose(moved[:, 0], task.start) and np.allclose(moved[:, -1], task.goal)
+    assert np.allclose(dq[:, [0, -1]], 0) and np.allclose(ddq[:, [0, -1]], 0)
+    assert np.all(moved >= Q_MIN - 1e-3) and np.all(moved <= Q_MAX + 1e-3)
     free = sum(first_collision(task, path) < 0 for path in moved)
     assert free >= 3, free
-    one_step = np.abs(planner._avoid(q, task, deadline=0.0) - q).max()  # a passed deadline: one step, then stop
-    assert 0.5 * planner.cfg.avoid_step_rad < one_step <= planner.cfg.avoid_step_rad + 1e-6, one_step
+    one_step = planner._avoid(q, task, deadline=0.0)[0]  # a passed deadline: one step, then stop
+    assert np.abs(one_step - q).max() < 3 * planner.cfg.avoid_step_rad
+    assert sum(first_collision(task, path) < 0 for path in one_step) < free
     # the covariant step bends the whole path: a push on one state moves its neighbours smoothly
     bump = _covariant_metric(64).numpy()[:, 20]
     assert bump.argmax() == 20 and bump[10] > 0.3 * bump[20] and np.all(np.abs(np.diff(bump, 2)) < 0.05)

@@ -367,13 +367,15 @@ class DiffusionPlanner(Planner):
                 tau[rows] = self.dynamics.static_torque(flat[rows], m)
         return q
 
-    def _avoid(self, q: np.ndarray, task: Task, deadline: float = np.inf) -> np.ndarray:
-        """The paths q (B, N, 7) moved out of collision where the descent finds a way (`avoid_steps`):
-        covariant gradient steps on the sphere model's penetration of the boxes, each scaled so that no
-        joint of any state moves more than `avoid_step_rad`, endpoints fixed, positions clamped to the
-        joint limits; every `avoid_check_every` steps the paths now free (SPEC 6.7, exact) stop moving.
-        Stops early at `deadline` (time.perf_counter)."""
+    def _avoid(self, q: np.ndarray, task: Task, deadline: float = np.inf):
+        """The paths q (B, N, 7) moved out of collision where the descent finds a way (`avoid_steps`),
+        as re-derived profiles (q, q', q''): covariant gradient steps on the sphere model's penetration
+        of the boxes, each scaled so that no joint of any state moves more than `avoid_step_rad`,
+        endpoints fixed, positions clamped to the joint limits. Every `avoid_check_every` steps the
+        paths are re-derived (`_rederived`, which moves positions slightly) and those whose re-derived
+        path is free (SPEC 6.7, exact) stop moving. Stops early at `deadline` (time.perf_counter)."""
         q = np.array(q, dtype=float)
+        out = [np.empty_like(q) for _ in range(3)]
         boxes = boxes_tensor(list(task.obstacles))
         smooth = _covariant_metric(self.n)
         lo, hi = torch.tensor(Q_MIN, dtype=torch.float32), torch.tensor(Q_MAX, dtype=torch.float32)
@@ -392,10 +394,15 @@ class DiffusionPlanner(Planner):
             last = step + 1 == self.cfg.avoid_steps or time.perf_counter() >= deadline
             if last or (step + 1) % self.cfg.avoid_check_every == 0:
                 q[active, 1:-1] = inner[active].numpy()
-                active = np.array([i for i in active if first_collision(task, q[i]) >= 0], dtype=int)
+                profiles = self._rederived(task, q[active])
+                for o, p in zip(out, profiles):
+                    o[active] = p
+                active = active[[first_collision(task, path) >= 0 for path in profiles[0]]]
                 if len(active) == 0 or last:
                     break
-        return q
+        if self.cfg.avoid_steps == 0:
+            return self._rederived(task, q)
+        return tuple(out)
 
     def to_trajectories(self, task: Task, raw: np.ndarray, avoid_until: float | None = None) -> Iterator[Trajectory | str]:
         """The candidates of a sampled batch as trajectories, in order, or why a candidate was dropped:
@@ -431,7 +438,7 @@ class DiffusionPlanner(Planner):
             else:
                 yield self._timed(task, q[i], dq[i], ddq[i], durations[i])
         if colliding:
-            moved = self._rederived(task, self._avoid(q[colliding], task, deadline))
+            moved = self._avoid(q[colliding], task, deadline)
             for j, i in enumerate(colliding):
                 yield self._timed(task, moved[0][j], moved[1][j], moved[2][j], durations[i])
 
