@@ -109,11 +109,11 @@ class SamplerConfig:
     avoid_steps: int = 60  # steps of the batches' collision avoidance (0 = off): a candidate whose path
     # collides descends the sphere model's penetration (`guidance_margin_m`) along the covariant gradient
     # (CHOMP's: the gradient smoothed by the inverse of the paths' squared second differences, so a step
-    # bends the whole path, not single states) until its path is free (checked exactly) or the steps run
-    # out. The guidance inside the denoising pushes single rows of a noise-like sample, which the
+    # bends the whole path, not single states) until its re-derived path is free (checked exactly) or the
+    # steps run out. The guidance inside the denoising pushes single rows of a noise-like sample, which the
     # projection then averages away (guidance_beta 0.05 to 0.5 gave identical results)
     avoid_step_rad: float = 0.03  # largest joint change of any state per avoidance step
-    avoid_check_every: int = 10  # exact collision checks of the candidates still colliding, every this many steps
+    avoid_check_every: int = 10  # re-derivation and exact collision check of the paths still moving, every this many steps
     first_checkpoint: str = "auto"  # network of the first tries: "auto" = the checkpoint's sibling
     # <name>-x0.pt when there is one (a network that predicts the clean trajectory: its samples are the data's
     # own, mostly near-straight paths, valid first more often: 176 / 115 / 62 of 200 / 144 / 78 at 3 / 6 / 9 kg
