@@ -204,7 +204,7 @@ def wedged_task():
     return next(t for t in load_tasks(EVAL_TASKS) if t.id == "e2025-00022").with_payload(3.0)
 
 
-@pytest.mark.skipif(not EVAL_TASKS.exists(), reason="benchmark tasks missing")
+@pytest.mark.skipif(not SHIPPED.exists() or not EVAL_TASKS.exists(), reason="shipped model or benchmark tasks missing")
 def test_collision_avoidance_moves_colliding_paths_out_and_leaves_the_endpoints(wedged_task):
     from pipeline.core.robot import Q_MAX, Q_MIN
     from pipeline.core.validity import first_collision
@@ -230,7 +230,7 @@ def test_collision_avoidance_moves_colliding_paths_out_and_leaves_the_endpoints(
     assert bump.argmax() == 20 and bump[10] > 0.3 * bump[20] and np.all(np.abs(np.diff(bump, 2)) < 0.05)
 
 
-@pytest.mark.skipif(not EVAL_TASKS.exists(), reason="benchmark tasks missing")
+@pytest.mark.skipif(not SHIPPED.exists() or not EVAL_TASKS.exists(), reason="shipped model or benchmark tasks missing")
 def test_batches_solve_the_wedged_start_only_with_collision_avoidance(wedged_task):
     """Without the avoidance the planner's 66 candidates all collide (measured: 0 valid of 2,400 batch
     samples at seed 5); with it the task is solved at each seed tried (4 of 4, within 5-14 candidates),
