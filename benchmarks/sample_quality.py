@@ -115,10 +115,10 @@ def main() -> None:
 def _projected(planner, task, raw):
     """The planner's projection and re-derivation of one raw sample (`to_trajectories` before the
     repair)."""
-    from pipeline.core.projection import project_profile
+    from pipeline.core.projection import project_profile, project_rederived
 
-    q, dq, ddq = project_profile(raw[..., :7], raw[..., 7:14], raw[..., 14:21], task.start, task.goal, planner._scales)
-    return planner._rederived(task, q) if planner.cfg.rederive else (q, dq, ddq)
+    project = project_rederived if planner.cfg.rederive else project_profile
+    return project(raw[..., :7], raw[..., 7:14], raw[..., 14:21], task.start, task.goal, planner._scales)
 
 
 if __name__ == "__main__":

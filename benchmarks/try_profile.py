@@ -2,7 +2,7 @@
 per task, its own calls timed (wall clock, medians over the tasks and repeats).
 
     python benchmarks/try_profile.py [--tasks reports/eval/tasks.json] [--n 100] [--payload 3]
-                                     [--checkpoint models/one-hot.pt] [--repeats 3]
+                                     [--checkpoint models/one-hot.pt] [--repeats 3] [--gap-ms 0]
 
 Parts: the endpoint payload check, the network pass, the whole denoising call (pass + diffusers' DDIM
 step + inpainting + noise), the re-derivation, the repair check (and repair), the collision screen
@@ -10,6 +10,11 @@ and the time scaling of the candidate, and the validator's own work on it (its c
 then remembered); `total` is the runner's plan_time_s. Medians per call over all tasks, and the
 parts summed per task over the tasks whose first sample was valid (`first valid: ...`), which set
 the median planning time. torch runs with one intra-op thread; run it on an otherwise idle machine.
+
+With --gap-ms the process sleeps that long before each task: the plan then starts cold, as a planner
+called now and then does (on this shared host a 20 ms pause, slept or spent in other code, evicts
+enough of the plan's code and data that the next plan takes about twice as long), and the report
+shows which parts pay for it.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ def main() -> None:
     ap.add_argument("--payload", type=float, default=3.0)
     ap.add_argument("--checkpoint", default="models/one-hot.pt")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--gap-ms", type=float, default=0.0, help="sleep this long before each task (cold starts)")
     args = ap.parse_args()
     import torch
 
@@ -76,6 +82,8 @@ def main() -> None:
     total, valid, per_task = [], 0, {}
     for _ in range(args.repeats):
         for task in tasks:
+            if args.gap_ms:
+                time.sleep(args.gap_ms / 1e3)
             validity._MEMO.clear()
             validity._COLLISION_MEMO.clear()
             counts = {k: len(v) for k, v in times.items()}
@@ -90,7 +98,7 @@ def main() -> None:
     report["total"] = round(float(np.median(total)) * 1e3, 3)
     report["first sample valid"] = f"{valid} of {len(total)}"
     report["first valid: parts per task"] = {k: round(float(np.median(v)) * 1e3, 3) for k, v in per_task.items()}
-    print(json.dumps({"payload_kg": args.payload, "median_ms": report}, indent=1))
+    print(json.dumps({"payload_kg": args.payload, "gap_ms": args.gap_ms, "median_ms": report}, indent=1))
 
 
 if __name__ == "__main__":

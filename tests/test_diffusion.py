@@ -12,7 +12,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from pipeline.core.projection import project_profile
+from pipeline.core.projection import project_profile, project_rederived, rederive_profile
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator
 from pipeline.datagen import DataParams, generate
@@ -59,6 +59,32 @@ def test_projection_satisfies_integration_and_boundaries():
     # a profile that already satisfies the constraints is left as it is
     again = project_profile(pq_, pdq, pddq, start, goal, (1.0, 1.0, 5.0))
     assert np.allclose(again[0], pq_) and np.allclose(again[2], pddq)
+
+
+def test_rederivation_and_the_fused_projection_equal_their_steps_in_turn():
+    """`rederive_profile` (derivatives by numpy.gradient, then the projection) and `project_rederived`
+    (the projection, then its positions re-derived) are single precomputed matrices; they agree with
+    the steps done one after the other to rounding, and their output meets the constraints."""
+    rng = np.random.default_rng(3)
+    n, scales = 64, (0.8, 1.7, 9.0)
+    start, goal = rng.uniform(-1, 1, (2, 7))
+    q = np.linspace(start, goal, n)[None] + rng.normal(0, 0.1, (5, n, 7))
+    dq, ddq = rng.normal(0, 1, (5, n, 7)), rng.normal(0, 5, (5, n, 7))
+
+    def in_turn(p):
+        v = np.gradient(p, 1 / (n - 1), axis=1)
+        return project_profile(p, v, np.gradient(v, 1 / (n - 1), axis=1), start, goal, scales)
+
+    pairs = [(rederive_profile(q, start, goal, scales), in_turn(q)),
+             (project_rederived(q, dq, ddq, start, goal, scales), in_turn(project_profile(q, dq, ddq, start, goal, scales)[0]))]
+    for got, want in pairs:
+        for g, w in zip(got, want):
+            assert g.shape == w.shape == (5, n, 7)
+            assert np.max(np.abs(g - w)) <= 1e-11 * np.max(np.abs(w))
+        assert np.allclose(got[0][:, 0], start, atol=1e-12) and np.allclose(got[0][:, -1], goal, atol=1e-12)
+        assert np.allclose(got[1][:, [0, -1]], 0, atol=1e-9) and np.allclose(got[2][:, [0, -1]], 0, atol=1e-9)
+    # a re-derivation changes what the sampled velocities said: the result is not the plain projection
+    assert np.max(np.abs(pairs[1][0][1] - project_profile(q, dq, ddq, start, goal, scales)[1])) > 0.1
 
 
 @pytest.fixture(scope="module")
@@ -247,6 +273,26 @@ def test_batches_solve_the_wedged_start_only_with_collision_avoidance(wedged_tas
         assert traj is not None, on.failure
         assert validator.check(task, traj.t, traj.q, traj.qd, traj.qdd).valid
         assert not cached_scene(tuple(task.obstacles)).in_collision_batch_exhaustive(densify(traj.q)).any()
+
+
+@pytest.mark.skipif(not X0_MODEL.exists() or not EVAL_TASKS.exists(), reason="shipped models or benchmark tasks missing")
+def test_single_step_first_tries_apply_diffusers_ddim_update_as_the_clipped_x0():
+    """The first tries' schedule (one DDIM step from t=30 of the x0 network, ending at alpha_bar = 1)
+    reduces diffusers' update to the clipped x0 prediction; the planner checks that against diffusers'
+    own step when it is built and then skips the step. Samples are bit for bit those of the step; every
+    other schedule keeps calling diffusers."""
+    from pipeline.core.tasks import load_tasks
+
+    task = load_tasks(EVAL_TASKS)[0].with_payload(3.0)
+    fast = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=4))
+    stepped = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=4))
+    assert fast._first_step_is_clipped_x0
+    stepped._first_step_is_clipped_x0 = False
+    a, b = (p._denoise(task, 3, guide=False, first=True) for p in (fast, stepped))
+    assert np.array_equal(a, b) and not np.array_equal(a[0], a[1])
+    assert not fast._single_step_is_clipped_x0(fast.scheduler)  # the batches: 5 steps of the noise network
+    assert not DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(first_steps=2, first_start=-1))._first_step_is_clipped_x0
+    assert not DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(first_checkpoint=""))._first_step_is_clipped_x0
 
 
 def test_prediction_type_travels_with_the_checkpoint(overfit, tmp_path):

@@ -13,7 +13,6 @@ a colliding path before timing it.
 from __future__ import annotations
 
 import functools
-import hashlib
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -180,13 +179,14 @@ def first_collision(task: Task, q: np.ndarray) -> int:
 
 def _memo_key(panda, task: Task, payload_kg, arrays) -> tuple | None:
     """Identity of one check: the robot model object, the task's fields, the payload argument and the
-    arrays' dtype, shape and bytes (None for inputs that are not plain numeric arrays)."""
-    digest = hashlib.blake2b(digest_size=16)
+    arrays' dtype, shape and bytes themselves (None for inputs that are not plain numeric arrays). The
+    bytes, not a digest of them: a dict lookup compares them exactly, and hashing them with Python's own
+    hash takes a seventh of the time blake2b took (6 against 39 us a key, two keys a plan)."""
+    parts = []
     for x in arrays:
         if not isinstance(x, np.ndarray) or x.dtype.kind not in "fiu":
             return None
-        digest.update(f"{x.dtype.str}{x.shape}".encode())
-        digest.update(np.ascontiguousarray(x).tobytes())
+        parts.append((x.dtype.str, x.shape, x.tobytes()))
     start, goal = np.asarray(task.start, dtype=float), np.asarray(task.goal, dtype=float)
     return (id(panda), task.id, start.tobytes(), goal.tobytes(), float(task.payload_kg), tuple(task.obstacles),
-            repr(payload_kg), digest.digest())
+            repr(payload_kg), tuple(parts))

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from pipeline.core.dynamics import PayloadDynamics
-from pipeline.core.projection import project_profile
+from pipeline.core.projection import project_profile, project_rederived, rederive_profile
 from pipeline.core.retime import minimal_duration
 from pipeline.core.robot import Q_MAX, Q_MIN, TAU_MAX
 from pipeline.core.spheres import TorchPanda, boxes_tensor, collision_cost
@@ -61,9 +61,11 @@ def _mkldnn(enabled: bool):
 
 
 @functools.lru_cache(maxsize=32)
-def _payload_code(encoding: str, payload_kg: float) -> torch.Tensor:
-    """The network's normalized payload encoding (a handful of payloads per run; never written to)."""
-    return torch.tensor(normalize(inference_encoding(encoding, payload_kg)), dtype=torch.float32)
+def _payload_code(encoding: str, payload_kg: float) -> np.ndarray:
+    """The network's normalized payload encoding, float32 (a handful of payloads per run; read-only)."""
+    code = np.asarray(normalize(inference_encoding(encoding, payload_kg)), dtype=np.float32)
+    code.flags.writeable = False
+    return code
 
 
 @dataclass
@@ -186,13 +188,30 @@ class DiffusionPlanner(Planner):
         n = self.mcfg.horizon
         self.n = n
         lo, hi = self.norm.lo, self.norm.hi
-        self._zero_n = torch.tensor(2.0 * (0.0 - lo[7:21]) / (hi[7:21] - lo[7:21]) - 1.0, dtype=torch.float32)
-        self._qlo_n = torch.tensor(self.norm.normalize_q(Q_MIN), dtype=torch.float32)
-        self._qhi_n = torch.tensor(self.norm.normalize_q(Q_MAX), dtype=torch.float32)
-        self._end_rows = torch.tensor([0, n - 1])
+        self._zero_n = (2.0 * (0.0 - lo[7:21]) / (hi[7:21] - lo[7:21]) - 1.0).astype(np.float32)
+        self._qlo_n = self.norm.normalize_q(Q_MIN).astype(np.float32)
+        self._qhi_n = self.norm.normalize_q(Q_MAX).astype(np.float32)
+        self._first_step_is_clipped_x0 = self._single_step_is_clipped_x0(self.first_scheduler)
         self._q_scale = torch.tensor(0.5 * (hi[:7] - lo[:7]), dtype=torch.float32)
         # typical magnitudes of q, q', q'' for the projection weights
         self._scales = tuple(float(np.mean(0.5 * (hi[a:b] - lo[a:b]))) for a, b in ((0, 7), (7, 14), (14, 21)))
+
+    def _single_step_is_clipped_x0(self, scheduler) -> bool:
+        """True when `scheduler`'s schedule is one DDIM step from a network that predicts x0, ending
+        at alpha_bar = 1 (diffusers' `set_alpha_to_one`): its update x_prev = sqrt(alpha_bar_prev) x0 +
+        sqrt(1 - alpha_bar_prev - sigma^2) eps is then x0 itself, clipped to [-1, 1] (the first tries'
+        default, which then skip the step's two dozen tensor operations). Decided by running diffusers'
+        own step once on random inputs and requiring the clipped x0 bit for bit."""
+        from diffusers import DDIMScheduler
+
+        if not isinstance(scheduler, DDIMScheduler) or len(scheduler.timesteps) != 1:
+            return False
+        if scheduler.config.prediction_type != "sample" or not scheduler.config.clip_sample:
+            return False
+        gen = torch.Generator().manual_seed(0)
+        x, pred = (3.0 * torch.randn((2, self.n, self.mcfg.channels), generator=gen) for _ in range(2))
+        step = scheduler.step(pred.clone(), scheduler.timesteps[0], x, return_dict=False)[0]
+        return bool(torch.equal(step, pred.clamp(-1.0, 1.0)))
 
     def _starting_at(self, start: int | None, steps: int) -> dict:
         """Scheduler settings whose `steps`-step schedule starts at timestep `start`: diffusers' leading
@@ -252,39 +271,49 @@ class DiffusionPlanner(Planner):
         return self._nets[key]
 
     # ------------------------------------------------------------------ sampling
-    def _inpaint(self, x: torch.Tensor, ends: torch.Tensor) -> torch.Tensor:
+    def _inpaint(self, x: torch.Tensor, ends: np.ndarray) -> torch.Tensor:
         """In place: start and goal at rest at both ends (`ends`: (2, 21) normalized q, q', q''), then
-        every position clamped to the joint limits."""
-        x[:, self._end_rows, :21] = ends
-        x[:, :, :7].clamp_(self._qlo_n, self._qhi_n)
+        every position clamped to the joint limits (through x's numpy view: a tensor without gradient
+        shares its memory)."""
+        xn = x.numpy()
+        xn[:, [0, -1], :21] = ends
+        np.clip(xn[:, :, :7], self._qlo_n, self._qhi_n, out=xn[:, :, :7])
         return x
 
-    def _conditioning(self, task: Task) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Normalized start and goal (7,) and the network's conditioning vector (D,) of a task."""
-        start_n = torch.tensor(self.norm.normalize_q(task.start), dtype=torch.float32)
-        goal_n = torch.tensor(self.norm.normalize_q(task.goal), dtype=torch.float32)
-        enc = _payload_code(self.encoding, float(task.payload_kg))
-        cond = enc if not self.mcfg.endpoint_cond else torch.cat([enc, start_n, goal_n])
+    def _conditioning(self, task: Task) -> tuple[np.ndarray, np.ndarray]:
+        """The task's inpainted rows (2, 21: normalized start and goal at rest) and the network's
+        conditioning vector (D,), float32 numpy (a plan's few small arrays are built in numpy: each torch
+        op costs several microseconds warm, and more than twice that when the plan starts cold)."""
+        start_n, goal_n = self.norm.normalize_q(np.vstack([task.start, task.goal])).astype(np.float32)
+        ends = np.zeros((2, 21), dtype=np.float32)
+        ends[:, :7] = (start_n, goal_n)
+        ends[:, 7:] = self._zero_n
+        parts = [_payload_code(self.encoding, float(task.payload_kg))]
+        if self.mcfg.endpoint_cond:
+            parts += [start_n, goal_n]
         if self.mcfg.obstacle_cond:
-            cond = torch.cat([cond, torch.tensor(scene_features(task.obstacles), dtype=torch.float32)])
-        return start_n, goal_n, cond
+            parts.append(np.asarray(scene_features(task.obstacles), dtype=np.float32))
+        return ends, np.concatenate(parts)
 
     @torch.no_grad()  # not inference_mode: the guidance steps take gradients inside
     def _denoise(self, task: Task, k: int, guide: bool = True, first: bool = False,
                  conditioning: tuple | None = None) -> np.ndarray:
-        start_n, goal_n, cond = conditioning or self._conditioning(task)
-        cond = cond.expand(k, -1).contiguous()  # a stride-0 batch costs the frozen network 0.3 ms a pass
-        ends = torch.stack([torch.cat([start_n, self._zero_n]), torch.cat([goal_n, self._zero_n])])
+        ends, cond = conditioning or self._conditioning(task)
+        cond = torch.from_numpy(np.repeat(cond[None], k, axis=0))  # a stride-0 batch costs the frozen network 0.3 ms a pass
         x = torch.randn((k, self.n, self.mcfg.channels), generator=self.generator)
         x = self._inpaint(x, ends)
         guided = guide and self.cfg.guidance_beta > 0 and len(task.obstacles) > 0  # no boxes, nothing to avoid
         boxes = boxes_tensor(list(task.obstacles)) if guided else None
         net = self._net(k, first)
         scheduler = self.first_scheduler if first else self.scheduler
+        clipped_x0 = first and self._first_step_is_clipped_x0
         for ts in scheduler.timesteps:
             with _mkldnn(self.cfg.mkldnn):
                 pred = net(x, ts.expand(k), cond)  # the noise or x0, as the scheduler's prediction_type says
-            x = scheduler.step(pred, ts, x, generator=self.generator, return_dict=False)[0]
+            if clipped_x0:  # diffusers' step, which this schedule reduces to (checked when the planner is built)
+                x = pred.clamp_(-1.0, 1.0)
+            else:
+                x = scheduler.step(pred, ts, x, generator=self.generator, return_dict=False)[0]
             if boxes is not None:
                 x = self._guide(x, boxes)
             if self.cfg.torque_beta > 0:
@@ -413,9 +442,9 @@ class DiffusionPlanner(Planner):
         q, dq, ddq, log_t = raw[..., :7], raw[..., 7:14], raw[..., 14:21], raw[..., 21]
         durations = np.exp(np.mean(log_t, axis=-1))
         if self.cfg.project:
-            q, dq, ddq = project_profile(q, dq, ddq, task.start, task.goal, self._scales)
+            project = project_rederived if self.cfg.rederive else project_profile  # the first is both in one product
+            q, dq, ddq = project(q, dq, ddq, task.start, task.goal, self._scales)
             if self.cfg.rederive:
-                q, dq, ddq = self._rederived(task, q)
                 for _ in range(self.cfg.limit_passes):  # paths the projection pushed past a joint limit:
                     out = np.flatnonzero(((q < Q_MIN) | (q > Q_MAX)).any(axis=(1, 2)))  # clip, derive again
                     if len(out) == 0:
@@ -458,9 +487,7 @@ class DiffusionPlanner(Planner):
         """Velocities and accelerations of the paths q (B, N, 7) by central differences, projected
         again: the projection then barely moves the positions, which keeps the network's path (and
         its clearance) where the sampled velocity channels disagree with it."""
-        h = 1.0 / (self.n - 1)
-        dq = np.gradient(q, h, axis=1)
-        return project_profile(q, dq, np.gradient(dq, h, axis=1), task.start, task.goal, self._scales)
+        return rederive_profile(q, task.start, task.goal, self._scales)
 
     def _timed(self, task: Task, q, dq, ddq, duration: float) -> Trajectory | str:
         """One profile in normalized time -> a trajectory: the model's duration unless the limits at
