@@ -58,9 +58,7 @@ def main() -> None:
                                     first_start=-1 if start == 99 else start)  # the checkpoint's own network
                 planner = DiffusionPlanner(ckpt, "one-hot", cfg)
                 if untrained:
-                    torch.manual_seed(0)
-                    for prm in planner.model.parameters():
-                        torch.nn.init.normal_(prm, std=0.05)
+                    planner.randomize_weights(seed=0)
                 planner.prepare()
                 for payload in args.payload:
                     tasks = [t.with_payload(payload) for t in base]

@@ -45,7 +45,8 @@ def measure(planners: dict, tasks, validator, interleave: bool = False) -> dict:
     rows = {name: [] for name in planners}
     for name, planner in planners.items():
         planner.prepare()
-        run_task(planner, tasks[0], validator)  # warm-up (allocations, lazy imports)
+        for task in tasks[:3]:  # warm-up (allocations, lazy imports, TorchScript's profiling runs); at 9 kg
+            run_task(planner, task, validator)  # the first task fails at its endpoints before any sampling
         if not interleave:
             rows[name] = [run_task(planner, t, validator) for t in tasks]
     if interleave:
@@ -112,9 +113,7 @@ def main() -> None:
         for name, (ckpt, cfg) in variants.items():
             planners[name] = DiffusionPlanner(ckpt, "one-hot", cfg, args.budget)
             if name == UNTRAINED:  # as benchmarks/first_try.py --untrained
-                torch.manual_seed(0)
-                for prm in [*planners[name].model.parameters(), *planners[name].first_model.parameters()]:
-                    torch.nn.init.normal_(prm, std=0.05)
+                planners[name].randomize_weights(seed=0)
         planners["toppra-torque"] = ToppraTorque(time_budget_s=args.budget)
         res = measure(planners, tasks, validator, args.interleave)
         for name, r in res.items():

@@ -163,9 +163,7 @@ def test_first_tries_of_the_x0_network_beat_the_noise_network_and_an_untrained_o
     x0 = valid_samples(default)
     noise = valid_samples(DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=3, first_checkpoint="")))
     untrained_planner = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=3, first_checkpoint=""))
-    torch.manual_seed(0)
-    for prm in untrained_planner.model.parameters():
-        torch.nn.init.normal_(prm, std=0.05)
+    untrained_planner.randomize_weights(seed=0)
     untrained = valid_samples(untrained_planner)
     assert len(tasks) >= 180 and noise >= 0.7 * 4 * len(tasks) and noise >= untrained + 25, (noise, untrained)
     assert x0 >= noise + 40, (x0, noise)

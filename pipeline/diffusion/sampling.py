@@ -15,7 +15,10 @@ then the steps that turn a sample into a trajectory a robot can execute:
 
 `DiffusionPlanner.plan` escalates, cheapest first: single-sample unguided tries with few steps (through
 the checkpoint's sibling network that predicts the clean trajectory, `<name>-x0.pt`, when there is one),
-then guided best-of-K batches; every candidate is validated and the first valid one returned.
+then guided best-of-K batches; every candidate is validated and the first valid one returned. The
+first tries' default schedule is a single DDIM step to alpha_bar = 1, whose update is the clipped x0
+prediction: the planner confirms that against diffusers' own step when it is built, then applies it
+directly (`_single_step_is_clipped_x0`).
 """
 
 from __future__ import annotations
@@ -240,6 +243,18 @@ class DiffusionPlanner(Planner):
             raise ValueError(f"first-try checkpoint {first} does not match {path} (encoding, horizon, channels, "
                              f"conditioning and normalization must be the same)")
         return model, mcfg.prediction
+
+    def randomize_weights(self, seed: int = 0, std: float = 0.05) -> None:
+        """Both networks' weights drawn from N(0, std^2) (torch's global generator seeded with `seed`):
+        the same pipeline around untrained networks, the measure of what training adds
+        (`benchmarks/first_try.py --untrained`, `benchmarks/latency.py --levers`, a test). Frozen
+        traces of the trained weights are dropped."""
+        torch.manual_seed(seed)
+        networks = [self.model] if self.first_model is self.model else [self.model, self.first_model]
+        for network in networks:
+            for prm in network.parameters():
+                torch.nn.init.normal_(prm, std=std)
+        self._nets.clear()
 
     def prepare(self) -> None:
         torch.set_num_threads(1)  # one intra-op thread: latency is per-op overhead, and it never oversubscribes
