@@ -36,15 +36,16 @@ def load_base(rev: str):
                               capture_output=True, text=True).stdout
     except subprocess.CalledProcessError as exc:
         sys.exit(f"ab_sampling: cannot read pipeline/diffusion/sampling.py at {rev!r}: {exc.stderr.strip()}")
-    path = Path(tempfile.mkdtemp()) / "sampling_base.py"
-    path.write_text(text)
-    spec = importlib.util.spec_from_file_location("sampling_base", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["sampling_base"] = module  # dataclasses look their module up
-    try:
-        spec.loader.exec_module(module)
-    except ImportError as exc:
-        sys.exit(f"ab_sampling: the sampler at {rev!r} needs something this checkout no longer has: {exc}")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "sampling_base.py"
+        path.write_text(text)
+        spec = importlib.util.spec_from_file_location("sampling_base", path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["sampling_base"] = module  # dataclasses look their module up
+        try:
+            spec.loader.exec_module(module)
+        except ImportError as exc:
+            sys.exit(f"ab_sampling: the sampler at {rev!r} needs something this checkout no longer has: {exc}")
     return module
 
 

@@ -38,7 +38,7 @@ def measure(planners: dict, tasks, validator, interleave: bool = False) -> dict:
     """Every planner on every task: one planner after the other over all tasks (as the evaluation
     runs them: each plans back to back), or with `interleave` task by task (all planners on the first
     task, then on the second, ...), so that a slow spell of the machine falls on all of them alike but
-    each plan starts after the others' work (caches cold, the core possibly clocked down). Each
+    each plan starts after the others' work (its code and data partly out of the caches). Each
     planner keeps its own random stream either way."""
     from pipeline.planners.base import run_task
 

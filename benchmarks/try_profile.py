@@ -5,7 +5,8 @@ per task, its own calls timed (wall clock, medians over the tasks and repeats).
                                      [--checkpoint models/one-hot.pt] [--repeats 3] [--gap-ms 0]
 
 Parts: the endpoint payload check, the network pass, the whole denoising call (pass + diffusers' DDIM
-step + inpainting + noise), the re-derivation, the repair check (and repair), the collision screen
+step + inpainting + noise), the projection with its re-derivation (one matrix product), later
+re-derivations (paths clipped at a joint limit, repaired paths), the repair check (and repair), the collision screen
 and the time scaling of the candidate, and the validator's own work on it (its collision check is
 then remembered); `total` is the runner's plan_time_s. Medians per call over all tasks, and the
 parts summed per task over the tasks whose first sample was valid (`first valid: ...`), which set
@@ -72,7 +73,8 @@ def main() -> None:
     timed(sampling, "first_collision", "collision screen")
     timed(sampling, "minimal_duration", "time scaling")
     timed(planner, "_denoise", "denoising call")
-    timed(planner, "_rederived", "re-derivation")
+    timed(sampling, "project_rederived", "projection and re-derivation")
+    timed(planner, "_rederived", "later re-derivations")
     timed(planner, "_repaired_profiles", "repair check")
     timed(planner.validator, "_check", "validation")
     validator = validity.Validator(planner.dynamics)

@@ -50,6 +50,7 @@ def _rows(b_size: int, n: int, dof: int, *parts: np.ndarray) -> np.ndarray:
 
 
 def _profiles(x: np.ndarray, b_size: int, n: int, dof: int):
+    """The inverse of `_rows` for three parts: (B * 7, 3N) -> q, q', q'' (B, N, 7) each."""
     x = x.reshape(b_size, dof, 3 * n).transpose(0, 2, 1)
     return x[:, :n], x[:, n:2 * n], x[:, 2 * n:]
 
@@ -117,11 +118,9 @@ def project_profile(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, start: np.nd
         q, dq, ddq = q[None], dq[None], ddq[None]
     b_size, n, dof = q.shape
     a_mat, p_mat = _projector(n, *(1.0 / s**2 for s in scales))
-    x = np.concatenate([q, dq, ddq], axis=1).transpose(0, 2, 1).reshape(b_size * dof, 3 * n)
+    x = _rows(b_size, n, dof, q, dq, ddq)
     resid = (x @ a_mat.T).reshape(b_size, dof, -1)  # A x - b: b is zero but for the start and goal rows
     resid[:, :, 2 * (n - 1)] -= start
     resid[:, :, 2 * (n - 1) + 1] -= goal
-    x = x - resid.reshape(b_size * dof, -1) @ p_mat.T
-    x = x.reshape(b_size, dof, 3 * n).transpose(0, 2, 1)
-    out = x[:, :n], x[:, n:2 * n], x[:, 2 * n:]
+    out = _profiles(x - resid.reshape(b_size * dof, -1) @ p_mat.T, b_size, n, dof)
     return tuple(o[0] for o in out) if squeeze else out

@@ -419,6 +419,8 @@ class DiffusionPlanner(Planner):
         paths are re-derived (`_rederived`, which moves positions slightly) and those whose re-derived
         path is free (SPEC 6.7, exact) stop moving. Stops early at `deadline` (time.perf_counter)."""
         q = np.array(q, dtype=float)
+        if self.cfg.avoid_steps == 0:  # the planner never asks; a direct call stays well defined
+            return self._rederived(task, q)
         out = [np.empty_like(q) for _ in range(3)]
         boxes = boxes_tensor(list(task.obstacles))
         smooth = _covariant_metric(self.n)
@@ -444,8 +446,6 @@ class DiffusionPlanner(Planner):
                 active = active[[first_collision(task, path) >= 0 for path in profiles[0]]]
                 if len(active) == 0 or last:
                     break
-        if self.cfg.avoid_steps == 0:
-            return self._rederived(task, q)
         return tuple(out)
 
     def to_trajectories(self, task: Task, raw: np.ndarray, avoid_until: float | None = None) -> Iterator[Trajectory | str]:
