@@ -14,6 +14,7 @@ data:
   max_iterations: 20000  # RRTConnect iteration budget (deterministic, not wall-clock)
   simplify_iterations: 20
   gridpoints: 60
+  families: tabletop     # scene families of the training tasks, with weights: "tabletop:0.3,shelf:0.7"
 
 # Quick training inside `dvc repro` (the models shipped in models/ come from train_ship, see README).
 train:

@@ -44,7 +44,7 @@ class DataGenError(RuntimeError):
 _FIELD_TYPES = {"seed": int, "n_tasks": int, "shard_size": int, "samples": int, "workers": int,
                 "executor": str, "ray_address": (str, type(None)), "limit_scale_min": float,
                 "limit_scale_max": float, "clearance_m": float, "max_iterations": int,
-                "simplify_iterations": int, "gridpoints": int}
+                "simplify_iterations": int, "gridpoints": int, "families": str}
 # the CLI flag that sets a key, named in messages
 _FLAGS = {"n_tasks": "--n", "seed": "--seed", "executor": "--executor", "ray_address": "--address",
           "workers": "--workers"}
@@ -78,6 +78,8 @@ class DataParams:
     max_iterations: int = 20_000
     simplify_iterations: int = 20
     gridpoints: int = 60
+    families: str = "tabletop"  # scene families of the tasks and their weights: "tabletop" or
+    # "tabletop:0.3,shelf:0.3,..." (pipeline.task_sampler.parse_family_mix)
 
     @classmethod
     def from_dict(cls, raw: dict) -> "DataParams":
@@ -121,6 +123,12 @@ class DataParams:
                 raise DataGenError(f"params data: ray_address (--address) {self.ray_address!r} is set but the "
                                    "executor is 'local'; pass --executor ray (or drop the address)")
             _split_address(self.ray_address)  # raises on a malformed address
+        from pipeline.task_sampler import parse_family_mix
+
+        try:
+            parse_family_mix(self.families)
+        except ValueError as exc:
+            raise DataGenError(f"params data: families: {exc}") from None
 
     @property
     def n_shards(self) -> int:
@@ -132,6 +140,8 @@ class DataParams:
     def shard_job(self, shard: int) -> dict:
         """Everything a shard's content depends on; stored in its record, compared on resume."""
         job = {k: v for k, v in asdict(self).items() if k not in _RUN_ONLY}
+        if job["families"] == "tabletop":  # the only family before there were others: records stay comparable
+            del job["families"]
         r = self.shard_tasks(shard)
         job.update(format=SHARD_FORMAT, method=DATASET_METHOD, shard=shard, tasks=[r.start, r.stop])
         return job
@@ -160,11 +170,13 @@ def _split_address(address: str) -> tuple[str, str | None, int | None]:
 # ---------------------------------------------------------------- stage functions (one shard each)
 
 def tasks_for_shard(p: DataParams, shard: int) -> list[Task]:
-    from pipeline.task_sampler import sample_task
+    from pipeline.task_sampler import choose_family, parse_family_mix, sample_task
 
+    mix = parse_family_mix(p.families)
     out = []
     for k in p.shard_tasks(shard):
-        task = sample_task(f"d{p.seed}-{k:06d}", np.random.default_rng([p.seed, 0, k]))
+        family = choose_family(mix, np.random.default_rng([p.seed, 1, k]))
+        task = sample_task(f"d{p.seed}-{k:06d}", np.random.default_rng([p.seed, 0, k]), family=family)
         if task is not None:
             out.append(task)
     return out

@@ -33,9 +33,43 @@ def sample_pose_xyz(rng: np.random.Generator) -> np.ndarray:
     return np.array([rng.uniform(*POSE_X), rng.uniform(*POSE_Y), rng.uniform(*POSE_Z)])
 
 
+FAMILIES = ("tabletop",)  # scene families `sample_task` can draw from
+
+
+def parse_family_mix(spec: str) -> dict[str, float]:
+    """'tabletop' or 'tabletop:0.4,shelf:0.6' -> {family: weight}, weights normalized to sum 1.
+    ValueError naming the bad entry otherwise."""
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError(f"need 'family' or 'family:weight,...' with families from {list(FAMILIES)}, got {spec!r}")
+    mix: dict[str, float] = {}
+    for part in spec.split(","):
+        name, sep, weight = part.strip().partition(":")
+        if name not in FAMILIES:
+            raise ValueError(f"unknown scene family {name!r}; known: {list(FAMILIES)}")
+        try:
+            w = float(weight) if sep else 1.0
+        except ValueError:
+            raise ValueError(f"weight of {name!r} must be a number, got {weight!r}") from None
+        if not np.isfinite(w) or w <= 0:
+            raise ValueError(f"weight of {name!r} must be a positive number, got {weight!r}")
+        mix[name] = mix.get(name, 0.0) + w
+    total = sum(mix.values())
+    return {k: v / total for k, v in mix.items()}
+
+
+def choose_family(mix: dict[str, float], rng: np.random.Generator) -> str:
+    """One family of the mix, drawn with its weight (no draw when the mix has a single family)."""
+    names = list(mix)
+    if len(names) == 1:
+        return names[0]
+    return names[int(rng.choice(len(names), p=np.array([mix[n] for n in names])))]
+
+
 def sample_task(task_id: str, rng: np.random.Generator, payload_kg: float = 0.0,
-                max_tries: int = 50) -> Task | None:
-    """One task of the family, or None if no collision-free IK pair was found in `max_tries`."""
+                max_tries: int = 50, family: str = "tabletop") -> Task | None:
+    """One task of `family` (FAMILIES), or None if no collision-free IK pair was found in `max_tries`."""
+    if family != "tabletop":
+        raise ValueError(f"unknown scene family {family!r}; known: {list(FAMILIES)}")
     panda = load_panda()
     for _ in range(max_tries):
         obstacles = sample_obstacles(rng)

@@ -1,0 +1,1 @@
+"""The data stages and the dataset folder: procedural scene families, stage functions, executor, dataset records."""
