@@ -93,6 +93,7 @@ evaluate:
 #   supernominal evaluate --section evaluate_full
 evaluate_full:
   out: reports/eval
+  tables: reports/eval/tables   # trajectory tables and recordings: a DVC output, not git
   metrics: reports/metrics.json
   cache: data/eval-cache/full
   resume: true
@@ -117,8 +118,9 @@ evaluate_full:
 # time (planning times there are not comparable across methods), tables outside git.
 #   supernominal evaluate --section evaluate_500   (about 30 min here)
 evaluate_500:
-  out: data/eval-500
-  metrics: data/eval-500/headline.json
+  out: reports/eval-500
+  tables: reports/eval-500/tables   # a DVC output, not git
+  metrics: reports/eval-500/headline.json
   cache: data/eval-cache/500
   resume: true
   models: models

@@ -51,6 +51,8 @@ class EvalParams:
     training_data: str = "data/train-12k"
     resume: bool = False  # reuse the per-method tables already in `out` / `cache` (same tasks and models!)
     cache: str = "data/eval-cache/quick"  # trajectory tables of the sweep and the workspace (not committed)
+    tables: str = ""  # folder of the per-method trajectory tables and the MCAP recording (a DVC output,
+    # never git); "" = `out` itself
 
     @classmethod
     def from_dict(cls, raw: dict) -> "EvalParams":
@@ -255,7 +257,9 @@ def evaluate(p: EvalParams) -> dict:
 
     # 1. benchmark: methods x payloads
     jobs = [(spec, [float(m) for m in p.payloads], str(tasks_path), asdict(p), i) for i, spec in enumerate(p.methods)]
-    results = _run_jobs(jobs, p.workers, "benchmark", out, p.resume)
+    tables = Path(p.tables) if p.tables else out
+    tables.mkdir(parents=True, exist_ok=True)
+    results = _run_jobs(jobs, p.workers, "benchmark", tables, p.resume)
     by_method: dict[str, list[dict]] = {}
     metrics: dict[str, dict] = {}
     for spec, payload, rows in sorted(results, key=lambda r: (p.methods.index(r[0]), r[1])):
@@ -268,7 +272,7 @@ def evaluate(p: EvalParams) -> dict:
         task_map = {t.id: t for t in tasks}
         keep = {t.id for t in tasks[: p.record_tasks]}
         rec_rows = [r for rows in by_method.values() for r in rows if r["task_id"] in keep]
-        record_trajectories(out / "recordings.mcap", rec_rows,
+        record_trajectories(tables / "recordings.mcap", rec_rows,
                             {tid: task_map[tid] for tid in keep})
 
     # 2. encoding sweep: success against payload for the encodings (DDIM)
