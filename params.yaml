@@ -141,3 +141,37 @@ evaluate_500:
   workspace_payloads: [9.0]
   workspace_methods: [diffusion-ddim/one-hot]
   record_tasks: 0
+
+# MotionBenchMaker scenes with payloads (third-party, evaluation only: nothing is trained or tuned on them),
+# each task at its own payload, reported per scene type (from the task ids) and payload: pipeline/mbm.py.
+# A section with a `tasks` key is this kind of evaluation. Tables in `out` (not in git), summary in `metrics`.
+#   supernominal evaluate --section evaluate_mbm        (123 tasks)
+evaluate_mbm:
+  tasks: ../shared/benchmarks/mbm/mbm-dev-small.json
+  out: data/mbm/small
+  report: reports/mbm
+  metrics: reports/mbm/metrics.json
+  models: models
+  methods: [diffusion-ddim/one-hot, toppra-torque, plan-filter]
+  reference: diffusion-ddim/one-hot
+  budget_s: 2.0
+  candidates: 8
+  workers: 1           # one planning job at a time: planning times comparable across methods
+  seed: 2025
+  record_tasks: 3
+
+# The paper profile of the same: 682 tasks (bookshelf_small, box, cage, table_pick at 3 / 5 / 7 kg).
+#   supernominal evaluate --section evaluate_mbm_full
+evaluate_mbm_full:
+  tasks: ../shared/benchmarks/mbm/mbm-dev.json
+  out: data/mbm/full
+  report: reports/mbm-full
+  metrics: reports/mbm-full/metrics.json
+  models: models
+  methods: [diffusion-ddim/one-hot, toppra-torque, plan-filter]
+  reference: diffusion-ddim/one-hot
+  budget_s: 2.0
+  candidates: 8
+  workers: 1
+  seed: 2025
+  record_tasks: 0

@@ -92,6 +92,9 @@ def _job(args) -> list[tuple[str, float, list[dict]]]:
     planner = make_planner(method, encoding=enc, checkpoint=ckpt, budget_s=p.budget_s, seed=p.seed + job_index,
                            candidates=p.candidates)
     tasks = load_tasks(tasks_path)
+    if payloads is None:  # every task at its own payload (task files whose payloads differ per task)
+        return [(spec, m, plan_tasks(planner, [t for t in tasks if t.payload_kg == m], progress=False))
+                for m in sorted({float(t.payload_kg) for t in tasks})]
     return [(spec, float(m), plan_tasks(planner, [t.with_payload(m) for t in tasks], progress=False)) for m in payloads]
 
 
@@ -337,7 +340,12 @@ def register_cli(sub) -> None:
 def _cmd_evaluate(args) -> int:
     from pipeline.params import load_params, section
 
-    p = EvalParams.from_dict(dict(section(load_params(args.params), args.section, args.params)))
+    raw = section(load_params(args.params), args.section, args.params)
+    if "tasks" in raw:  # a task file of its own (MotionBenchMaker): pipeline.mbm
+        from pipeline.mbm import run_section
+
+        return run_section(raw, args.section)
+    p = EvalParams.from_dict(dict(raw))
     s = evaluate(p)
     for spec, per in s["benchmark"].items():
         print(spec, {k: v["success_rate"] for k, v in per.items()})

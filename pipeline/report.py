@@ -169,3 +169,125 @@ def write_report(summary: dict, out: Path) -> None:
         lines.append(f"| {name} | " + " | ".join(f"{v:.1%}" for v in per.values()) + " |")
     lines += ["", "![workspace curves](workspace_curves.png)", "", "![workspace heat maps](workspace_heatmaps.png)", ""]
     write_atomic(out / "REPORT.md", "\n".join(lines).encode())
+
+
+# ------------------------------------------------------------------ MotionBenchMaker section
+
+def _fmt(v, spec: str = "{:.3g}") -> str:
+    return "-" if v is None else spec.format(v)
+
+
+def _pct(v) -> str:
+    return "-" if v is None else f"{v:.0%}"
+
+
+def plot_mbm_success(metrics: dict, methods: list, out: Path) -> None:
+    """Success rate per scene type (panels) and payload (groups), one bar per method, with the union
+    and the static bound as markers."""
+    plt = _plt()
+    from pipeline.metrics import ALL_METHODS
+
+    groups = list(metrics)
+    fig, axes = plt.subplots(1, len(groups), figsize=(2.6 * len(groups) + 1, 3.2), squeeze=False, sharey=True)
+    width = 0.8 / max(len(methods), 1)
+    for ax, g in zip(axes[0], groups):
+        payloads = list(metrics[g][ALL_METHODS])
+        x = np.arange(len(payloads))
+        for j, m in enumerate(methods):
+            vals = [metrics[g].get(m, {}).get(pl, {}).get("success_rate") for pl in payloads]
+            ax.bar(x + j * width - 0.4 + width / 2, [np.nan if v is None else v for v in vals], width, label=m)
+        agg = metrics[g][ALL_METHODS]
+        ax.plot(x, [agg[pl]["union_success_rate"] for pl in payloads], "k_", ms=14, mew=2, label="union")
+        ax.plot(x, [agg[pl]["static_bound_rate"] for pl in payloads], "kv", ms=4, label="static bound")
+        ax.set_xticks(x)
+        ax.set_xticklabels(payloads, fontsize=7)
+        ax.set_title(g, fontsize=8)
+        ax.set_ylim(0, 1.08)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0, 0].set_ylabel("success rate")
+    axes[0, -1].legend(fontsize=6, loc="lower right")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=80, bbox_inches="tight")
+    plt.close(fig)
+    write_atomic(out / "success.png", buf.getvalue())
+
+
+def _motion_table(per_method: dict, methods: list) -> list[str]:
+    from pipeline.metrics import ALL_METHODS
+
+    agg = per_method[ALL_METHODS]
+    lines = ["| payload | method | success | union | static bound | plan time median / p90 s (all) | "
+             "duration median s | path length median rad | plan + execute median s | executable (of valid) | "
+             "torque rate max / 1000 Nm/s | clearance min / median m |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for pl, a in agg.items():
+        for m in methods:
+            v = per_method.get(m, {}).get(pl)
+            if v is None:
+                continue
+            execu = (f"{v['executable_of_valid']}/{v['success']}" if "executable_of_valid" in v else "n/a")
+            lines.append(
+                f"| {pl} | {m} | {v['success']}/{v['tasks']} ({_pct(v['success_rate'])}) | {a['union_success']}/{a['tasks']} | "
+                f"{a['static_bound']}/{a['tasks']} | {_fmt(v['plan_time_all_median_s'])} / {_fmt(v['plan_time_all_p90_s'])} | "
+                f"{_fmt(v['duration_success_median_s'])} | {_fmt(v['path_length_success_median_rad'])} | "
+                f"{_fmt(v['plan_execute_success_median_s'])} | {execu} | {_fmt(v.get('torque_rate_ratio_success_max'))} | "
+                f"{_fmt(v.get('clearance_success_min_m'))} / {_fmt(v.get('clearance_success_median_m'))} |")
+    return lines
+
+
+def _paired_table(per_method: dict, reference: str) -> list[str]:
+    lines = [f"| payload | {reference} against | both solve | plan time | duration | path length | plan + execute |",
+             "|---|---|---|---|---|---|---|"]
+    for pl, v in per_method.get(reference, {}).items():
+        for key, pr in v.items():
+            if not key.startswith("paired_vs_"):
+                continue
+            cells = [f"{_fmt(pr[f'{n}_median_a'])} / {_fmt(pr[f'{n}_median_b'])} = {_fmt(pr[f'{n}_median_ratio'])}x"
+                     if pr[f"{n}_median_ratio"] is not None else "-"
+                     for n in ("plan_time_s", "duration_s", "path_length_rad", "plan_execute_s")]
+            lines.append(f"| {pl} | {key[len('paired_vs_'):]} | {pr['both_solved']} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def write_mbm_report(summary: dict, out: Path) -> None:
+    """REPORT.md and success.png of the MotionBenchMaker section (`pipeline.mbm`)."""
+    from pipeline.metrics import ALL_METHODS
+
+    p = summary["params"]
+    metrics = summary["metrics"]
+    methods = p["methods"]
+    out.mkdir(parents=True, exist_ok=True)
+    plot_mbm_success(metrics, methods, out)
+    lines = ["# MotionBenchMaker evaluation", "",
+             f"Made by `{summary['command']}` at git commit `{summary['git_commit']}` on {summary['date_utc']} "
+             f"({summary['wall_s']} s).", "",
+             f"{summary['tasks']} tasks from `{summary['tasks_file']}` (evaluation only: nothing is trained or tuned on "
+             f"them), each at its own payload; scene types {', '.join(summary['scene_types'])} "
+             f"({', '.join(f'{k} {v}' for k, v in summary['tasks_per_scene'].items())} tasks), read from the task ids. "
+             f"Methods {', '.join(methods)}; budget {p['budget_s']} s per task, {p['workers']} planning job(s) at a time; "
+             "every row re-validated by SPEC section 6.", "",
+             "Success counts valid rows (SPEC 6). Union: tasks that at least one method solves. Static bound: tasks "
+             "whose start and goal hold the payload at rest (an upper bound on any method). Plan time is over all "
+             "attempts (a failure counts with the time it spent); duration (`t[-1]`), joint-space path length, "
+             "plan + execute (`plan_time_s + t[-1]`), clearance (smallest robot-obstacle distance along the densified "
+             "path, exact) and the SPEC 8 columns (1 kHz reference stream; executable rate over valid rows; torque "
+             "rate reported against libfranka's 1000 Nm/s, not required) are over the valid rows only.", "",
+             "![success per scene type and payload](success.png)", ""]
+    for g, per_method in metrics.items():
+        lines += [f"## {'All scene types' if g == 'all' else 'Scene type ' + g}", ""]
+        lines += _motion_table(per_method, methods) + [""]
+        paired = _paired_table(per_method, p["reference"])
+        if len(paired) > 2:
+            lines += [f"Over the tasks that both solve: median of {p['reference']} / median of the other = ratio.", ""]
+            lines += paired + [""]
+    lines += ["## Success per scene type and payload", "",
+              "| scene type | payload | " + " | ".join(methods) + " | union | static bound |",
+              "|---|---|" + "---|" * (len(methods) + 2)]
+    for g, per_method in metrics.items():
+        for pl, a in per_method[ALL_METHODS].items():
+            cells = [_pct(per_method.get(m, {}).get(pl, {}).get("success_rate")) for m in methods]
+            lines.append(f"| {g} | {pl} | " + " | ".join(cells) + f" | {_pct(a['union_success_rate'])} | "
+                         f"{_pct(a['static_bound_rate'])} |")
+    lines.append("")
+    write_atomic(out / "REPORT.md", "\n".join(lines).encode())
