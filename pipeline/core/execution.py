@@ -50,7 +50,7 @@ class ExecutionVerdict:
     """SPEC 8 verdict of one stream.
 
     `reason` is empty when executable, else the first failed check (in the order of `LIMIT_ORDER`) with
-    the joint, the command index and time and the ratio. `ratios` holds the worst value of each limit over
+    its worst command: joint, command index and time, ratio (excursion in rad for positions). `ratios` holds the worst value of each limit over
     the whole stream: "position" is the largest signed excursion beyond a position limit in rad (negative:
     the smallest margin inside the limits), the others the largest |value| / limit. `torque_rate_ratio` is
     the largest |tau[k] - tau[k-1]| / dt / TORQUE_RATE_MAX. `commands` is the stream's length K."""
@@ -117,13 +117,11 @@ def default_dynamics() -> PayloadDynamics:
     return _DEFAULT_DYNAMICS[0]
 
 
-def _first_exceedance(value: np.ndarray, limit: np.ndarray, times: np.ndarray, name: str) -> str:
-    """Reason naming the first command (then the joint) where |value| exceeds limit with the slack."""
-    over = np.abs(value) > limit * (1.0 + RELATIVE_SLACK)
-    k = int(np.argmax(over.any(axis=1)))
-    j = int(np.argmax(over[k]))
-    ratio = abs(value[k, j]) / limit[j]
-    return f"{name} limit at 1 kHz: joint {j + 1} at command {k} (t = {times[k]:.3f} s), {ratio:.4f}x"
+def _worst_reason(name: str, ratio: np.ndarray, times: np.ndarray, unit: str = "x") -> str:
+    """Reason naming the worst command (its index, time and joint) of a failed limit and its ratio."""
+    k, j = np.unravel_index(int(np.argmax(ratio)), ratio.shape)
+    value = f"{ratio[k, j]:.3e} rad outside" if unit == "rad" else f"{ratio[k, j]:.4f}x"
+    return f"{name} limit at 1 kHz: joint {j + 1} at command {k} (t = {times[k]:.3f} s), {value}"
 
 
 def _malformed(t, q, qd, qdd) -> str:
@@ -183,15 +181,11 @@ def _check(payload_kg: float, t, q, qd, qdd, dynamics: PayloadDynamics, stream: 
     torque_rate_ratio = float(np.max(rate)) if len(rate) else 0.0
     reason = ""
     if ratios["position"] > 0.0:
-        over = excursion > 0.0
-        k = int(np.argmax(over.any(axis=1)))
-        jj = int(np.argmax(over[k]))
-        reason = (f"position limit at 1 kHz: joint {jj + 1} at command {k} (t = {s.time[k]:.3f} s), "
-                  f"{excursion[k, jj]:.2e} rad outside")
+        reason = _worst_reason("position", excursion, s.time, unit="rad")
     else:
         for name, value, limit in (("velocity", v, QD_MAX), ("acceleration", a, QDD_MAX), ("jerk", j, JERK_MAX),
                                    ("torque", tau, TAU_MAX)):
             if ratios[name] > 1.0 + RELATIVE_SLACK:
-                reason = _first_exceedance(value, limit, s.time, name)
+                reason = _worst_reason(name, np.abs(value) / limit, s.time)
                 break
     return ExecutionVerdict(not reason, reason, ratios, torque_rate_ratio, len(s))
