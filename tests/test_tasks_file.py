@@ -348,3 +348,80 @@ def test_integer_literal_beyond_python_digit_limit(tmp_path):
     (tmp_path / "f.json").write_text(json.dumps(doc).replace("987654.25", "1" + "0" * 5000), encoding="utf-8")
     with pytest.raises(TaskFileError):
         load_tasks(tmp_path / "f.json")
+
+
+# ----------------------------------------------------------------------------------------------
+# obstacles that are not boxes, empty scenes, large scenes
+
+
+@pytest.mark.parametrize("obstacle, words", [
+    ({"type": "sphere", "center": [0.5, 0.0, 0.3], "radius": 0.1}, ["type", "sphere", "boxes"]),
+    ({"type": "cylinder", "center": [0.5, 0.0, 0.3], "half_extents": [0.1, 0.1, 0.2]}, ["type", "cylinder"]),
+    ({"type": 3, "center": [0.5, 0.0, 0.3], "half_extents": [0.1, 0.1, 0.2]}, ["type"]),
+    ({"center": [0.5, 0.0, 0.3], "radius": 0.1}, ["half_extents", "missing", "boxes"]),
+    ({"center": [0.5, 0.0, 0.3], "half_extents": [0.1, 0.1, 0.1, 0.1]}, ["half_extents"]),
+    ({"center": [0.5, 0.0, 0.3], "half_extents": [0.1, float("inf"), 0.1]}, ["half_extents", "finite"]),
+    ({"center": [0.5, float("nan"), 0.3], "half_extents": [0.1, 0.1, 0.1]}, ["center", "finite"]),
+    ({"center": [0.5, 0.0], "half_extents": [0.1, 0.1, 0.1]}, ["center"]),
+])
+def test_non_box_or_malformed_obstacle_names_task_and_field(tmp_path, obstacle, words):
+    doc = good_doc()
+    doc["tasks"][1]["obstacles"] = [{"center": [0.35, 0.0, -0.025], "half_extents": [0.65, 0.8, 0.025]}, obstacle]
+    (tmp_path / "f.json").write_text(json.dumps(doc, allow_nan=True), encoding="utf-8")
+    raises_naming(tmp_path / "f.json", "t0002", "obstacles[1]", *words)
+
+
+def test_explicit_box_type_accepted(tmp_path):
+    doc = good_doc()
+    doc["tasks"][0]["obstacles"][1]["type"] = "box"
+    write_json(tmp_path / "f.json", doc)
+    assert load_tasks(tmp_path / "f.json")[0].obstacles[1].half_extents == (0.05, 0.04, 0.05)
+
+
+def test_plan_cli_rejects_non_box_obstacle_without_traceback(tmp_path, capsys):
+    from pipeline.cli import main
+
+    doc = good_doc()
+    doc["tasks"][0]["obstacles"][1] = {"type": "sphere", "center": [0.5, 0.0, 0.3], "radius": 0.1}
+    write_json(tmp_path / "f.json", doc)
+    rc = main(["plan", str(tmp_path / "f.json"), "--method", "toppra-torque", "--out", str(tmp_path / "o.parquet")])
+    err = capsys.readouterr().err
+    assert rc != 0
+    assert TID in err and "obstacles[1].type" in err and "sphere" in err
+    assert "Traceback" not in err
+    assert not (tmp_path / "o.parquet").exists()
+
+
+def test_empty_obstacle_list_loads_and_plans(tmp_path):
+    import pyarrow.parquet as pq
+
+    from pipeline.cli import main
+
+    doc = good_doc()
+    doc["tasks"] = [doc["tasks"][1]]
+    doc["tasks"][0]["payload_kg"] = 1.0
+    write_json(tmp_path / "f.json", doc)
+    assert load_tasks(tmp_path / "f.json")[0].obstacles == []
+    rc = main(["plan", str(tmp_path / "f.json"), "--method", "toppra-torque", "--budget", "2",
+               "--out", str(tmp_path / "o.parquet")])
+    assert rc == 0
+    table = pq.read_table(tmp_path / "o.parquet")
+    assert table.column("success").to_pylist() == [True]
+
+
+def test_scene_with_hundreds_of_boxes_loads(tmp_path):
+    from pipeline.core.scene import CollisionScene
+
+    rng = np.random.default_rng(7)
+    doc = good_doc()
+    centers = np.column_stack([rng.uniform(-2.0, 2.0, 400), rng.uniform(-2.0, 2.0, 400), rng.uniform(1.5, 2.5, 400)])
+    doc["tasks"][0]["obstacles"] = [{"center": c.tolist(), "half_extents": [0.02, 0.03, 0.04]} for c in centers]
+    write_json(tmp_path / "f.json", doc)
+    task = load_tasks(tmp_path / "f.json")[0]
+    assert len(task.obstacles) == 400
+    assert task.obstacles[123].center == tuple(centers[123])
+    # every box lies above 1.45 m, out of the arm's reach at its start pose: a real check on 400 boxes
+    assert not CollisionScene(task.obstacles).in_collision(task.start)
+    # one more box around the hand makes it collide
+    hit = CollisionScene(task.obstacles + [Box((0.3, 0.0, 0.5), (0.3, 0.3, 0.3))])
+    assert hit.in_collision(task.start)

@@ -90,9 +90,14 @@ def parse_task(raw: object, index: int) -> Task:
         where = f"task {tid}: field 'obstacles[{k}]"
         if not isinstance(ob, dict):
             raise TaskFileError(f"{where}' must be an object")
+        shape = ob.get("type", "box")
+        if not isinstance(shape, str) or shape.lower() != "box":
+            raise TaskFileError(f"{where}.type' is {json.dumps(shape)[:40]}: only boxes are supported "
+                                "(center, half_extents, optional quaternion_xyzw)")
         for key in ("center", "half_extents"):
             if key not in ob:
-                raise TaskFileError(f"{where}.{key}' missing")
+                raise TaskFileError(f"{where}.{key}' missing (obstacles are boxes: center, half_extents, "
+                                    "optional quaternion_xyzw)")
         center = _floats(ob["center"], 3, f"{where}.center'")
         half = _floats(ob["half_extents"], 3, f"{where}.half_extents'")
         if np.any(half <= 0):
