@@ -168,14 +168,21 @@ def benchmark_tasks(p: EvalParams, path: Path) -> list[Task]:
 
 # ------------------------------------------------------------------ metrics
 
-def summarize(rows: list[dict]) -> dict:
+def summarize(rows: list[dict], reference_rows: list[dict] | None = None) -> dict:
+    """Success and planning time; duration, path length and plan + execute over the valid rows
+    (pipeline.metrics); with `reference_rows` (the reference method at the same payload), the paired
+    comparison over the tasks both solve (this method / the reference)."""
+    from pipeline.metrics import motion_summary, paired
+
     n = len(rows)
     ok = [r for r in rows if r["success"]]
     times = np.array([r["plan_time_s"] for r in ok]) if ok else np.array([np.nan])
     all_times = np.array([r["plan_time_s"] for r in rows])
     return {"tasks": n, "success": len(ok), "success_rate": round(len(ok) / max(n, 1), 4),
             "time_mean_s": _r(np.mean(times)), "time_median_s": _r(np.median(times)), "time_std_s": _r(np.std(times)),
-            "time_mean_all_s": _r(np.mean(all_times))}
+            "time_mean_all_s": _r(np.mean(all_times)),
+            **{k: v for k, v in motion_summary(rows).items() if k.startswith(("duration_", "path_length_", "plan_execute_"))},
+            **({"paired_vs_ref": paired(rows, reference_rows)} if reference_rows is not None else {})}
 
 
 def _r(x) -> float | None:
@@ -265,9 +272,11 @@ def evaluate(p: EvalParams) -> dict:
     results = _run_jobs(jobs, p.workers, "benchmark", tables, p.resume)
     by_method: dict[str, list[dict]] = {}
     metrics: dict[str, dict] = {}
+    reference_rows = {payload: rows for spec, payload, rows in results if spec == p.reference}
     for spec, payload, rows in sorted(results, key=lambda r: (p.methods.index(r[0]), r[1])):
         by_method.setdefault(spec, []).extend(rows)
-        metrics.setdefault(spec, {})[f"{payload:g}kg"] = summarize(rows)
+        metrics.setdefault(spec, {})[f"{payload:g}kg"] = summarize(
+            rows, reference_rows.get(payload) if spec != p.reference else None)
     compare(metrics, p.reference)
     if p.record_tasks:
         from pipeline.record import record_trajectories

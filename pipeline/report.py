@@ -151,6 +151,7 @@ def write_report(summary: dict, out: Path) -> None:
             cells += [f"{v['success_rate']:.0%}", f"{v['time_median_s']}" if v["time_median_s"] is not None else "-",
                       f"{v['time_mean_s']}" if v["time_mean_s"] is not None else "-"]
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    lines += _benchmark_motion_tables(metrics, p["reference"], payloads)
     lines += ["", "![benchmark](benchmark.png)", "", "![success vs time](success_vs_time.png)", "",
               "## Payload encodings (DDIM)", "", "![encodings](encoding_sweep.png)", "",
               "| encoding | " + " | ".join(f"{k} kg" for k in next(iter(summary["encoding_sweep"].values()), {})) + " |",
@@ -291,3 +292,40 @@ def write_mbm_report(summary: dict, out: Path) -> None:
                          f"{_pct(a['static_bound_rate'])} |")
     lines.append("")
     write_atomic(out / "REPORT.md", "\n".join(lines).encode())
+
+
+def _benchmark_motion_tables(metrics: dict, reference: str, payloads: list) -> list[str]:
+    """The motion columns of `pipeline.evaluate.summarize`: medians over each method's valid rows, and
+    the ratios to the reference over the tasks both solve (absent from summaries written before)."""
+    if not any("duration_success_median_s" in v for per in metrics.values() for v in per.values()):
+        return []
+    lines = ["", "## Motion of the valid trajectories", "",
+             "Medians over each method's valid rows: trajectory duration `t[-1]` (s), joint-space path length (rad), "
+             "plan + execute `plan_time_s + t[-1]` (s).", "",
+             "| method | " + " | ".join(f"{pl} duration | {pl} path length | {pl} plan + execute" for pl in payloads) + " |",
+             "|---|" + "---|" * (3 * len(payloads))]
+    for m, per in metrics.items():
+        cells = []
+        for pl in payloads:
+            v = per.get(pl, {})
+            cells += [_fmt(v.get("duration_success_median_s")), _fmt(v.get("path_length_success_median_rad")),
+                      _fmt(v.get("plan_execute_success_median_s"))]
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    lines += ["", f"Over the tasks that a method and {reference} both solve: the method's median / {reference}'s "
+              "median (count of tasks both solve).", "",
+              "| method | " + " | ".join(f"{pl} both | {pl} plan time | {pl} duration | {pl} path length | "
+                                         f"{pl} plan + execute" for pl in payloads) + " |",
+              "|---|" + "---|" * (5 * len(payloads))]
+    for m, per in metrics.items():
+        if m == reference:
+            continue
+        cells = []
+        for pl in payloads:
+            pr = per.get(pl, {}).get("paired_vs_ref")
+            if pr is None:
+                cells += ["-"] * 5
+                continue
+            cells += [str(pr["both_solved"])] + [_fmt(pr[f"{n}_median_ratio"]) for n in
+                                                 ("plan_time_s", "duration_s", "path_length_rad", "plan_execute_s")]
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return lines
