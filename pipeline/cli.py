@@ -66,6 +66,8 @@ def _cmd_validate(args) -> int:
     tasks = {t.id: t for t in load_tasks(args.tasks)}
     table = pq.read_table(args.table)
     v, bad, checked = Validator(), 0, 0
+    dense = args.dense or args.require_executable
+    executable, worst = 0, {}  # SPEC 8 over the valid rows: count and worst ratio of each limit
     for i in range(table.num_rows):
         if not table.column("success")[i].as_py():
             continue
@@ -80,8 +82,27 @@ def _cmd_validate(args) -> int:
         if not verdict.valid:
             bad += 1
             print(f"row {i} {tid}: SPEC 6.{verdict.condition} {verdict.reason}")
+        elif dense:
+            from pipeline.core.execution import check_executable
+
+            ex = check_executable(m, t, q, qd, qdd, dynamics=v.dynamics)
+            executable += ex.executable
+            for name, r in (*ex.ratios.items(), ("torque_rate", ex.torque_rate_ratio)):
+                worst[name] = max(worst.get(name, float("-inf")), r)
+            ratios = ", ".join(f"{name} {r:.4g}" for name, r in ex.ratios.items())
+            print(f"row {i} {tid} {table.column('method')[i].as_py()}: SPEC 8 "
+                  f"{'executable' if ex.executable else 'NOT executable, ' + ex.reason} "
+                  f"(worst: {ratios}; torque rate {ex.torque_rate_ratio:.4g}x of 1000 Nm/s)")
     print(f"{checked} successful rows checked, {bad} invalid")
-    return 1 if bad else 0
+    valid = checked - bad
+    if dense and valid:
+        print(f"{executable} of {valid} valid rows executable at 1 kHz; worst velocity/acceleration/jerk/torque "
+              f"ratio {worst['velocity']:.4g}/{worst['acceleration']:.4g}/{worst['jerk']:.4g}/{worst['torque']:.4g}"
+              f" (positions {worst['position']:+.4g} rad from the nearest limit, + outside); max torque rate "
+              f"{worst['torque_rate'] * 1000.0:.4g} Nm/s ({worst['torque_rate']:.4g}x of 1000 Nm/s)")
+    elif dense:
+        print("0 of 0 valid rows executable at 1 kHz")
+    return 1 if bad or (args.require_executable and executable < valid) else 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -118,6 +139,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("table")
     p.add_argument("--at", choices=["payload", "label"], default="payload",
                    help="check at the row's payload_kg (default) or at its max_payload_kg label")
+    p.add_argument("--dense", action="store_true",
+                   help="also report each valid row's execution at 1 kHz (SPEC 8) and a summary")
+    p.add_argument("--require-executable", action="store_true",
+                   help="exit non-zero when a valid row is not executable at 1 kHz (implies --dense)")
     p.set_defaults(func=_cmd_validate)
 
     for register in _extensions():

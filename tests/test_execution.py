@@ -247,3 +247,46 @@ def test_a_given_stream_is_checked_instead(dynamics):
     assert check_executable(1.0, *trajectory, dynamics=dynamics, stream=stream).executable
     verdict = check_executable(1.0, *trajectory, dynamics=dynamics, stream=jumpy)
     assert verdict.reason.startswith("velocity limit at 1 kHz: joint 1 at command 500 ")
+
+
+# ----------------------------------------------------------------------------------------------
+# `supernominal validate --dense`
+
+
+def _dense_table(tmp_path, rows) -> Path:
+    """A SPEC 5 table of dense vectors (valid by SPEC 6 at their payload), one row each."""
+    import pyarrow as pa
+
+    from pipeline.shards import TRAJECTORY_FIELDS, rows_to_table, write_table_atomic
+
+    table_rows = [dict(task_id=r["task_id"], method=r["case"], payload_kg=r["payload_kg"], success=True, failure="",
+                       plan_time_s=0.0, t=r["t"], q=r["q"], qd=r["qd"], qdd=r["qdd"], max_payload_kg=r["payload_kg"])
+                  for r in rows]
+    path = tmp_path / "dense.parquet"
+    write_table_atomic(path, rows_to_table(table_rows, pa.schema(TRAJECTORY_FIELDS)))
+    return path
+
+
+def test_validate_dense_reports_executability(tmp_path, capsys):
+    from pipeline.cli import main
+
+    tasks = Path(__file__).parent / "data" / "spec_vectors" / "tasks.json"
+    rows = [r for r in DENSE if r["task_id"] == "h424242-0004" and r["case"].startswith("valid-")]
+    assert [r["executable"] for r in rows] == [False, True, True]  # x1 fails acceleration, the stretched pass
+    table = _dense_table(tmp_path, rows)
+    assert main(["validate", str(tasks), str(table), "--dense"]) == 0  # executability is reported only
+    out = capsys.readouterr().out.splitlines()
+    per_row = [line for line in out if line.startswith("row ")]
+    assert len(per_row) == len(rows)
+    for line, row in zip(per_row, rows):
+        assert ("NOT executable, " + row["reason"] + ":" in line) if not row["executable"] else ("executable (" in line)
+    expected = sum(r["executable"] for r in rows)
+    summary = out[-1]
+    assert summary.startswith(f"{expected} of {len(rows)} valid rows executable at 1 kHz; worst velocity/acceleration/"
+                              "jerk/torque ratio ")
+    worst_acc = max(r["worst_acceleration"] for r in rows)
+    assert f"/{worst_acc:.4g}/" in summary
+    assert main(["validate", str(tasks), str(table), "--require-executable"]) == 1
+    stretched = _dense_table(tmp_path, [r for r in rows if r["executable"]])
+    assert main(["validate", str(tasks), str(stretched), "--require-executable"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1].startswith(f"{expected} of {expected} valid rows executable")
