@@ -1,0 +1,351 @@
+"""Time-optimal, jerk-limited timing of a given geometric path at the task's payload.
+
+The positions q (N, 7) define the path: a cubic spline through them, parameterized by normalized arc
+length s in [0, 1]. Along it, with u = sddot and x = sdot^2,
+
+    qd = q'(s) sdot,   qdd = q'(s) u + q''(s) x,   tau = a(s) u + b(s) x + c(s) + friction(qd)
+
+(a, b, c from one batched RNEA on the model carrying the payload). Every velocity, acceleration and
+torque limit is then an interval on u that moves linearly with x, at each of `gridpoints` points
+uniform in s. A backward pass gives the largest controllable x at each point (closed form per point:
+the most the path can brake from there), a forward pass accelerates as hard as the constraints at
+both ends of each step allow (the time-optimal bang-bang profile, as in TOPP-RA's reachability
+analysis). Friction is velocity-dependent: it is bounded at each point by its value at the speed the
+velocity limits allow there (between 0 and that value, by its monotonicity).
+
+The bang-bang path acceleration is then made jerk-limited by convolving s(t) with two box filters in
+time (exactly, through the antiderivatives of the piecewise-quadratic s(t)): the first bounds
+sddot's rate of change (jerk), the second makes it continuous, so that the quintic Hermite stream of
+SPEC 8 between the output samples follows the motion. Their widths are set from the output sample
+spacing and the jerk limits; the duration grows by their sum. The output samples are uniform in time
+along the smoothed motion; positions are resampled along the spline (the caller screens collisions
+again on them).
+
+A final check with the project's validator (SPEC 6, collisions included) and `check_executable`
+(SPEC 8) decides; on a limit failure the limit scale backs off and the passes run again on the same
+path coefficients, so the result is valid and executable, or None.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import CubicSpline, PPoly
+
+from pipeline.core.dynamics import PayloadDynamics
+from pipeline.core.execution import JERK_MAX, check_executable
+from pipeline.core.robot import (FRICTION_PHI1, FRICTION_PHI2, FRICTION_PHI3, NDOF, QD_MAX, QDD_MAX, TAU_MAX,
+                                 friction_torque)
+from pipeline.core.scene import arc_length_knots
+from pipeline.core.tasks import Task
+from pipeline.core.validity import Validator
+from pipeline.planners.base import Trajectory
+
+COLLISION_CONDITION = 7  # SPEC 6.7: no time scaling of the same path can change it
+_HUGE = 1e30
+
+
+@dataclass(frozen=True)
+class TimeOptimalConfig:
+    """Knobs of `time_optimal_trajectory`.
+
+    gridpoints: points of the reachability grid, uniform in arc length along the path.
+    smoothing_widths: widths of the two box filters on s(t), in output sample intervals.
+    jerk_fraction: the first filter is at least wide enough that the path acceleration's rate of
+        change keeps joint jerk below this fraction of libfranka's limits (its term q'(s) s''').
+    friction_share: friction is bounded at each gridpoint at a speed where it takes at most this share
+        of the torque room that rest leaves there.
+    backoff: largest factor on the limit scale after a trajectory fails a limit check; smaller when
+        the worst ratio to a limit (less `backoff_margin`) asks for it.
+    attempts: timings tried (the first at `limit_scale`, then backed off) before giving up.
+    """
+
+    gridpoints: int = 100
+    smoothing_widths: tuple[float, float] = (1.0, 1.0)
+    jerk_fraction: float = 0.5
+    friction_share: float = 0.5
+    backoff: float = 0.97
+    backoff_margin: float = 0.01
+    attempts: int = 4
+
+    def __post_init__(self):
+        if self.gridpoints < 3:
+            raise ValueError(f"gridpoints must be >= 3, got {self.gridpoints}")
+        if len(self.smoothing_widths) != 2 or min(self.smoothing_widths) <= 0:
+            raise ValueError(f"smoothing_widths must be two positive widths, got {self.smoothing_widths}")
+        if not 0 < self.jerk_fraction <= 1:
+            raise ValueError(f"jerk_fraction must be in (0, 1], got {self.jerk_fraction}")
+        if not 0 < self.friction_share < 1:
+            raise ValueError(f"friction_share must be in (0, 1), got {self.friction_share}")
+        if not 0 <= self.backoff_margin < 1:
+            raise ValueError(f"backoff_margin must be in [0, 1), got {self.backoff_margin}")
+        if not 0 < self.backoff < 1:
+            raise ValueError(f"backoff must be in (0, 1), got {self.backoff}")
+        if self.attempts < 1:
+            raise ValueError(f"attempts must be >= 1, got {self.attempts}")
+
+
+@dataclass
+class TimeOptimalResult:
+    """The trajectory (None on failure), why not, the limit scale it was timed at and the attempts."""
+
+    trajectory: Trajectory | None
+    failure: str = ""
+    limit_scale: float = float("nan")
+    attempts: int = 0
+
+
+@dataclass
+class PathCoefficients:
+    """The spline path and, on the grid s (M,), q'(s), q''(s) (M, 7) and the torque coefficients
+    a, b, c (M, 7) of tau = a u + b x + c (rigid body, at the payload; friction apart)."""
+
+    spline: CubicSpline
+    s: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+
+
+def path_coefficients(q: np.ndarray, payload_kg: float, dynamics: PayloadDynamics,
+                      gridpoints: int) -> PathCoefficients | None:
+    """Spline through q (N, 7) by normalized arc length and its coefficients on a uniform grid (one
+    batched RNEA of 3 x gridpoints states); None when the path has fewer than two distinct points."""
+    knots = arc_length_knots(q)
+    if knots is None:
+        return None
+    points, s_knots = knots
+    spline = CubicSpline(s_knots, points)
+    s = np.linspace(0.0, 1.0, gridpoints)
+    p, dq, ddq = spline(s), spline(s, 1), spline(s, 2)
+    zero = np.zeros_like(p)
+    tau = dynamics.rigid_body_torque(np.vstack([p, p, p]), np.vstack([zero, zero, dq]),
+                                     np.vstack([zero, dq, ddq]), payload_kg)
+    c = tau[:gridpoints]
+    return PathCoefficients(spline, s, dq, ddq, tau[gridpoints:2 * gridpoints] - c, tau[2 * gridpoints:] - c, c)
+
+
+def _friction_speed_cap(coef: PathCoefficients, tau_lim: np.ndarray, share: float) -> np.ndarray:
+    """Largest sdot (M,) at which friction takes at most `share` of the torque room |tau_lim| - |c| that
+    rest leaves at each gridpoint (inverting the monotone friction sigmoid per joint; inf where it
+    never does), so that friction bounded at that speed cannot eat the room rest needs."""
+    room = share * np.maximum(tau_lim - np.abs(coef.c), 0.0)
+    f_rest = FRICTION_PHI1 / (1.0 + np.exp(-FRICTION_PHI2 * FRICTION_PHI3))  # the sigmoid's offset at qd = 0
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        hi = (room + f_rest) / FRICTION_PHI1  # f(v) <= room  <=>  sigmoid(phi2 (v + phi3)) <= hi
+        lo = (f_rest - room) / FRICTION_PHI1  # f(v) >= -room <=>  sigmoid(phi2 (v + phi3)) >= lo
+        v_pos = np.where(hi < 1.0, np.log(hi / (1.0 - hi)) / FRICTION_PHI2 - FRICTION_PHI3, np.inf)
+        v_neg = np.where(lo > 0.0, np.log(lo / (1.0 - lo)) / FRICTION_PHI2 - FRICTION_PHI3, -np.inf)
+        cap = np.where(coef.dq > 0, v_pos / coef.dq, np.where(coef.dq < 0, v_neg / coef.dq, np.inf))
+    return np.min(np.maximum(cap, 0.0), axis=1)
+
+
+def _acceleration_bounds(coef: PathCoefficients, limit_scale: float, friction_share: float):
+    """The constraints as u in [max_r (lo_r + d_r x), min_r (hi_r + d_r x)] per gridpoint (M, 2*7 rows
+    each), and the velocity limit x <= x_velocity (M,), which also holds the rows whose u-coefficient
+    vanishes and the friction speed cap; None when rest at either end breaks a torque limit."""
+    tau_lim = limit_scale * TAU_MAX
+    if np.any(np.abs(coef.c[[0, -1]]) > tau_lim):
+        return None  # the ends are at rest; inside, motion itself may carry the arm through
+    speed_sq = np.min((limit_scale * QD_MAX) ** 2 / np.maximum(coef.dq**2, 1e-300), axis=1)
+    speed_sq = np.minimum(speed_sq, _friction_speed_cap(coef, tau_lim, friction_share) ** 2)
+    # friction lies between 0 and its value at the largest admissible speed (monotone in qd)
+    f_top = friction_torque(coef.dq * np.sqrt(speed_sq)[:, None])
+    f_lo, f_hi = np.minimum(f_top, 0.0), np.maximum(f_top, 0.0)
+    alpha = np.hstack([coef.dq, coef.a])
+    beta = np.hstack([coef.ddq, coef.b])
+    gamma = np.hstack([np.zeros_like(coef.c), coef.c])
+    hi = np.hstack([np.broadcast_to(limit_scale * QDD_MAX, coef.dq.shape), tau_lim - f_hi])
+    lo = np.hstack([np.broadcast_to(-limit_scale * QDD_MAX, coef.dq.shape), -tau_lim - f_lo])
+    tiny = np.abs(alpha) < 1e-9
+    safe = np.where(tiny, 1.0, alpha)
+    upper, lower, d = (hi - gamma) / safe, (lo - gamma) / safe, -beta / safe
+    neg = alpha < 0
+    u_hi = np.where(tiny, _HUGE, np.where(neg, lower, upper))
+    u_lo = np.where(tiny, -_HUGE, np.where(neg, upper, lower))
+    d = np.where(tiny, 0.0, d)
+    # rows without u: lo <= beta x + gamma <= hi bounds x alone
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_row = np.where(beta > 0, (hi - gamma) / beta, np.where(beta < 0, (lo - gamma) / beta, np.inf))
+    x_velocity = np.minimum(speed_sq, np.min(np.where(tiny, x_row, np.inf), axis=1))
+    return u_lo, d, u_hi, d, x_velocity
+
+
+def _maximum_velocity_curve(u_lo, d_lo, u_hi, d_hi, x_velocity) -> np.ndarray:
+    """Largest x at each gridpoint with some admissible u: every lower bound below every upper bound,
+    (d_lo_l - d_hi_h) x <= u_hi_h - u_lo_l for all row pairs (l, h)."""
+    gap = u_hi[:, None, :] - u_lo[:, :, None]  # (M, l, h)
+    slope = d_lo[:, :, None] - d_hi[:, None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = np.where(slope > 0, gap / slope, np.inf)
+    return np.minimum(x_velocity, np.maximum(bound.reshape(len(gap), -1).min(axis=1), 0.0))
+
+
+def _reachable_profile(ds: float, u_lo, d_lo, u_hi, d_hi, x_max) -> np.ndarray | None:
+    """sdot^2 at each gridpoint of the time-optimal rest-to-rest profile (collocation at both ends of
+    each step), or None when no profile reaches the end. Each step of either pass is one closed-form
+    minimum over the constraint rows, precomputed as an affine function of the known x."""
+    m, two_ds = len(x_max), 2.0 * ds
+    # backward: the largest x_i from which the strongest braking at i still reaches x_i+1 <= K_i+1:
+    # x_i (1 + 2 ds d_lo) <= K_i+1 - 2 ds u_lo for every row whose factor is positive
+    den = 1.0 + two_ds * d_lo
+    ok = den > 1e-12
+    inv = np.where(ok, 1.0 / np.where(ok, den, 1.0), 0.0)
+    brake_slope = inv.tolist()
+    brake_offset = np.where(ok, -two_ds * u_lo * inv, _HUGE).tolist()
+    x_cap = x_max.tolist()
+    controllable = [0.0] * m
+    nxt = 0.0
+    for i in range(m - 2, -1, -1):
+        nxt = min(x_cap[i], min([nxt * a + b for a, b in zip(brake_slope[i], brake_offset[i])]))
+        if nxt < 0.0:
+            return None
+        controllable[i] = nxt
+    # forward: accelerate as hard as the rows at i (with x_i) and at i+1 (with x_i+1 = x_i + 2 ds u) allow
+    den = 1.0 - two_ds * d_hi
+    ok = den > 1e-12
+    inv = np.where(ok, 1.0 / np.where(ok, den, 1.0), 0.0)
+    slope = np.hstack([d_hi[:-1], np.where(ok, d_hi * inv, 0.0)[1:]]).tolist()
+    offset = np.hstack([u_hi[:-1], np.where(ok, u_hi * inv, _HUGE)[1:]]).tolist()
+    x = [0.0] * m
+    xi = 0.0
+    for i in range(m - 1):
+        u = min([xi * a + b for a, b in zip(slope[i], offset[i])])
+        xi = min(controllable[i + 1], xi + two_ds * u)
+        if xi < 0.0:
+            return None
+        x[i + 1] = xi
+    x[-1] = 0.0
+    return np.array(x)
+
+
+def _path_parameter(ds: float, x: np.ndarray) -> PPoly | None:
+    """s(t) of the profile (constant u = (x_i+1 - x_i) / 2 ds per step) as a piecewise quadratic in
+    time, or None when it stalls (two consecutive points at rest)."""
+    speed = np.sqrt(np.maximum(x, 0.0))
+    mean = speed[:-1] + speed[1:]
+    if np.any(mean <= 0):
+        return None
+    dt = 2.0 * ds / mean
+    u = (x[1:] - x[:-1]) / (2.0 * ds)
+    breaks = np.concatenate([[0.0], np.cumsum(dt)])
+    s0 = np.arange(len(x) - 1) * ds
+    coeffs = np.vstack([0.5 * u, speed[:-1], s0])
+    return PPoly(coeffs, breaks)
+
+
+def _smoothed_samples(profile: PPoly, samples: int, widths: tuple[float, float], min_first_width: float):
+    """Times (samples,) and s, sdot, sddot at them of s(t) convolved with two box filters, of widths
+    `widths` output intervals h (the first at least `min_first_width` seconds), h = (T + w1 + w2) /
+    (samples - 1). With w2 >= h the first and last output intervals hold one polynomial each (s(t)
+    starts as a quartic), which the quintic Hermite stream reproduces exactly."""
+    duration = float(profile.x[-1])
+    h = duration / (samples - 1 - widths[0] - widths[1])
+    w1 = widths[0] * h
+    if w1 < min_first_width:
+        w1 = min_first_width
+        h = (duration + w1) / (samples - 1 - widths[1])
+    w2 = widths[1] * h
+    pad = w1 + w2 + h
+    # extend s(t): 0 before the start, 1 after the end, then integrate twice
+    coeffs = np.zeros((3, len(profile.x) + 1))
+    coeffs[:, 1:-1] = profile.c
+    coeffs[2, -1] = 1.0
+    extended = PPoly(coeffs, np.concatenate([[-pad], profile.x, [duration + pad]]))
+    s2 = extended.antiderivative(2)
+    a, b = 0.5 * w1, 0.5 * w2
+    t_out = np.linspace(0.0, duration + w1 + w2, samples)
+    pts = (t_out - a - b)[:, None] + np.array([a + b, a - b, b - a, -a - b])
+    signs = np.array([1.0, -1.0, -1.0, 1.0]) / (w1 * w2)
+    s, sd, sdd = (s2(pts, nu) @ signs for nu in (0, 1, 2))
+    s[0], s[-1] = 0.0, 1.0
+    sd[0] = sd[-1] = sdd[0] = sdd[-1] = 0.0
+    return t_out, np.clip(s, 0.0, 1.0), sd, sdd
+
+
+def _trajectory(coef: PathCoefficients, t, s, sd, sdd, start: np.ndarray, goal: np.ndarray) -> Trajectory:
+    spline = coef.spline
+    dq, ddq = spline(s, 1), spline(s, 2)
+    q = spline(s)
+    q[0], q[-1] = start, goal
+    qd = dq * sd[:, None]
+    qdd = dq * sdd[:, None] + ddq * (sd * sd)[:, None]
+    return Trajectory(t, q, qd, qdd)
+
+
+def _check_input(q, samples: int, limit_scale: float) -> np.ndarray:
+    try:
+        q = np.asarray(q, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"q must be a numeric (N, {NDOF}) array: {exc}") from None
+    if q.ndim != 2 or q.shape[1] != NDOF or len(q) < 2:
+        raise ValueError(f"q must have shape (N, {NDOF}) with N >= 2, got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise ValueError("q must be finite")
+    if int(samples) != samples or samples < 4:
+        raise ValueError(f"samples must be an integer >= 4, got {samples}")
+    if not 0 < limit_scale <= 1:
+        raise ValueError(f"limit_scale must be in (0, 1], got {limit_scale}")
+    return q
+
+
+def _worst_ratio(traj: Trajectory, execution) -> float:
+    """The largest ratio to a limit that the trajectory reaches: velocities, accelerations and the
+    accelerations the velocities imply at its samples, and every ratio of its 1 kHz stream."""
+    a = np.diff(traj.qd, axis=0) / np.diff(traj.t)[:, None]
+    ratios = [np.max(np.abs(traj.qd) / QD_MAX), np.max(np.abs(traj.qdd) / QDD_MAX), np.max(np.abs(a) / QDD_MAX)]
+    ratios += [v for k, v in execution.ratios.items() if k != "position"]
+    return float(max(ratios))
+
+
+def time_optimal_timing(task: Task, q, dynamics: PayloadDynamics, *, samples: int = 64, limit_scale: float = 0.99,
+                        config: TimeOptimalConfig | None = None,
+                        validator: Validator | None = None) -> TimeOptimalResult:
+    """`time_optimal_trajectory` with the reason of a failure, the limit scale used and the attempts."""
+    config = config or TimeOptimalConfig()
+    q = _check_input(q, samples, limit_scale)
+    validator = validator or Validator(dynamics)
+    coef = path_coefficients(q, task.payload_kg, dynamics, config.gridpoints)
+    if coef is None:
+        return TimeOptimalResult(None, "path has fewer than two distinct positions")
+    ds = 1.0 / (config.gridpoints - 1)
+    start, goal = np.asarray(task.start, dtype=float), np.asarray(task.goal, dtype=float)
+    min_width = float(np.max(2.0 * QDD_MAX / (config.jerk_fraction * JERK_MAX)))
+    scale, failure = float(limit_scale), ""
+    for attempt in range(1, config.attempts + 1):
+        bounds = _acceleration_bounds(coef, scale, config.friction_share)
+        if bounds is None:
+            return TimeOptimalResult(None, "static torque above the limits along the path", scale, attempt)
+        x = _reachable_profile(ds, *bounds[:4], _maximum_velocity_curve(*bounds))
+        profile = None if x is None else _path_parameter(ds, x)
+        if profile is None:
+            return TimeOptimalResult(None, "no rest-to-rest profile within the limits", scale, attempt)
+        traj = _trajectory(coef, *_smoothed_samples(profile, int(samples), config.smoothing_widths, min_width),
+                           start, goal)
+        verdict = validator.check(task, traj.t, traj.q, traj.qd, traj.qdd)
+        if not verdict.valid and (verdict.condition in (1, 2, COLLISION_CONDITION) or "position" in verdict.reason):
+            return TimeOptimalResult(None, f"SPEC 6.{verdict.condition}: {verdict.reason}", scale, attempt)
+        execution = check_executable(task, traj.t, traj.q, traj.qd, traj.qdd, dynamics)
+        if verdict.valid and execution.executable:
+            return TimeOptimalResult(traj, "", scale, attempt)
+        if execution.ratios.get("position", 0.0) > 0.0:
+            return TimeOptimalResult(None, f"SPEC 8: {execution.reason}", scale, attempt)
+        failure = f"SPEC 6.{verdict.condition}: {verdict.reason}" if not verdict.valid else f"SPEC 8: {execution.reason}"
+        # a limit broken between gridpoints or by the smoothing: scale the limits down by what it took
+        scale *= min(config.backoff, (1.0 - config.backoff_margin) / max(_worst_ratio(traj, execution), 1e-9))
+    return TimeOptimalResult(None, failure, scale, config.attempts)
+
+
+def time_optimal_trajectory(task: Task, q, dynamics: PayloadDynamics, *, samples: int = 64, limit_scale: float = 0.99,
+                            config: TimeOptimalConfig | None = None) -> Trajectory | None:
+    """Non-uniform rest-to-rest timing of the path through the positions q (N, 7), as short as the
+    velocity, acceleration and torque limits (times `limit_scale`, backed off when needed) at
+    `task.payload_kg` allow, jerk-limited: the `samples` states returned pass the project's
+    validator (SPEC 6) and are executable at 1 kHz (SPEC 8), or None. The positions are resampled
+    along a cubic spline through q by arc length (uniform in time), so they are not q's own: SPEC 6.7
+    is checked on them here, and callers that screen collisions must do so on the returned q.
+    Raises ValueError on malformed q, samples or limit_scale."""
+    return time_optimal_timing(task, q, dynamics, samples=samples, limit_scale=limit_scale, config=config).trajectory
