@@ -4,6 +4,9 @@
   validation at the payload; repeated until valid or out of budget (the paper's VAMP + Ruckig
   plan-and-filter baseline, with OMPL and TOPP-RA in place of VAMP and Ruckig).
 - `toppra-torque`: RRTConnect + TOPP-RA with the payload torque constraint; retried on failure.
+- `toppra-torque-jerk`: RRTConnect + the time-optimal, jerk-limited timing of
+  `pipeline.refine.time_optimal` (reachability under the same torque model, then smoothing of the path
+  acceleration in time): every returned trajectory is SPEC 6 valid and executable at 1 kHz (SPEC 8).
 """
 
 from __future__ import annotations
@@ -45,14 +48,19 @@ class _OmplToppra(Planner):
                 if "collision" in path.failure:  # start or goal itself: no retry can help
                     return PlanOutcome(None, last, {"attempts": attempt})
                 continue
-            traj = time_path(path.waypoints, task.payload_kg if self.torque_constraint else None, self.dynamics, cfg)
+            traj, why = self._time(task, path.waypoints, cfg)
             if traj is None:
-                last = "time: TOPP-RA found no parameterization"
+                last = why
                 continue
             verdict = self.validator.check(task, traj.t, traj.q, traj.qd, traj.qdd)
             if verdict.valid:
                 return PlanOutcome(Trajectory(traj.t, traj.q, traj.qd, traj.qdd), "", {"attempts": attempt})
             last = f"SPEC 6.{verdict.condition}: {verdict.reason}"
+
+    def _time(self, task: Task, waypoints, cfg: TimingConfig):
+        """(timed trajectory, '') of a planned path, or (None, the reason)."""
+        traj = time_path(waypoints, task.payload_kg if self.torque_constraint else None, self.dynamics, cfg)
+        return (traj, "") if traj is not None else (None, "time: TOPP-RA found no parameterization")
 
 
 class PlanFilter(_OmplToppra):
@@ -63,3 +71,18 @@ class PlanFilter(_OmplToppra):
 class ToppraTorque(_OmplToppra):
     name = "toppra-torque"
     torque_constraint = True
+
+
+class ToppraTorqueJerk(_OmplToppra):
+    """`toppra-torque` with a timing that 1 kHz execution accepts: the OMPL path timed by
+    `time_optimal_timing` (SPEC 6 valid, SPEC 8 executable, or a new path is planned)."""
+
+    name = "toppra-torque-jerk"
+    torque_constraint = True
+
+    def _time(self, task: Task, waypoints, cfg: TimingConfig):
+        from pipeline.refine.time_optimal import time_optimal_timing
+
+        result = time_optimal_timing(task, waypoints, self.dynamics, samples=cfg.samples,
+                                     limit_scale=cfg.limit_scale, validator=self.validator)
+        return (result.trajectory, "") if result.trajectory is not None else (None, f"time: {result.failure}")
