@@ -153,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _extensions():
     """Sub-commands that live beside their stage modules (planning, training, evaluation, replay)."""
     out = []
-    for mod in ("pipeline.planners", "pipeline.train", "pipeline.evaluate", "pipeline.replay"):
+    for mod in ("pipeline.planners", "pipeline.train", "pipeline.evaluate", "pipeline.replay", "pipeline.export"):
         try:
             module = __import__(mod, fromlist=["register_cli"])
         except ModuleNotFoundError as exc:
