@@ -19,9 +19,16 @@ METHODS = ("diffusion-ddim", "diffusion-ddpm", "plan-filter", "toppra-torque", "
 def make_planner(method: str, *, encoding: str = "one-hot", checkpoint: str | None = None,
                  budget_s: float = 10.0, seed: int = 0, candidates: int | None = None, **sampler_kw) -> Planner:
     if method in ("diffusion-ddim", "diffusion-ddpm"):
-        from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig
+        from dataclasses import fields, replace
 
-        cfg = SamplerConfig(scheduler=method.split("-")[1], seed=seed, **sampler_kw)
+        from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig
+        from pipeline.refine import RefineConfig
+
+        # the refinement chain's settings may also be given flat, beside the sampler's (they win over `refine`)
+        chain = {f.name for f in fields(RefineConfig)}
+        refine = replace(sampler_kw.pop("refine", None) or RefineConfig(),
+                         **{k: sampler_kw.pop(k) for k in list(sampler_kw) if k in chain})
+        cfg = SamplerConfig(scheduler=method.split("-")[1], seed=seed, refine=refine, **sampler_kw)
         if candidates is not None:
             cfg.candidates = candidates
         return DiffusionPlanner(checkpoint, encoding, cfg, budget_s)

@@ -1,0 +1,64 @@
+"""The refinement chain's settings: one documented dataclass for every stage (projection and limit
+passes, static-torque repair, collision screen and avoidance, timing)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+TIMINGS = ("uniform", "time-optimal")
+
+
+@dataclass
+class RefineConfig:
+    """What `Refiner.refine` does to a batch of paths in normalized time, stage by stage."""
+
+    # -- projection and position limits (`limits.py`)
+    project: bool = True  # project sampled profiles onto the integration and boundary constraints
+    rederive: bool = True  # after the projection, derivatives from the projected positions, projected again
+    limit_passes: int = 3  # then paths past a position limit clipped and derived again, at most this often
+    profile_scales: tuple[float, float, float] = (2.4, 9.1, 229.0)  # typical magnitudes of q, q', q'' in
+    # normalized time (the projection weights are their inverse squares); the default is the shipped
+    # training data's normalization half-ranges, and a diffusion planner passes its checkpoint's own
+    # -- static-torque repair (`repair.py`)
+    repair_steps: int = 30  # Gauss-Newton steps on a path's static torque excess (0 = off)
+    repair_overshoot: float = 1.5  # each step this many times the linearized step to the threshold
+    repair_step_rad: float = 0.3  # largest joint change of a state per repair step
+    repair_joint_weights: tuple[float, ...] = (0.1, 0.1, 0.3, 0.3, 1.0, 1.0, 1.0)  # how readily each joint
+    # moves in the repair (the metric W^-1 of its steps): a shoulder step swings the hand about 3x as far
+    # as a wrist step. Valid first samples at 9 kg, 3 seeds x 39 tasks: 84 of 117 with these, 66 with
+    # equal weights (which bent the elbow and put the fingers into the table); 6 kg 164 / 163 of 216
+    # -- collision screen and avoidance (`avoid.py`)
+    screen_collisions: bool = True  # check each candidate's path for collisions (SPEC 6.7) before timing it
+    avoid_steps: int = 60  # steps of the collision avoidance (0 = off; it runs only when the caller gives
+    # `avoid_until`): a candidate whose path collides descends the sphere model's penetration
+    # (`avoid_margin_m`) along the covariant gradient (CHOMP's: the gradient smoothed by the inverse of
+    # the paths' squared second differences, so a step bends the whole path, not single states) until its
+    # re-derived path is free (checked exactly) or the steps run out
+    avoid_step_rad: float = 0.03  # largest joint change of any state per avoidance step
+    avoid_check_every: int = 10  # re-derivation and exact collision check of the paths still moving, every this many steps
+    avoid_margin_m: float = 0.02  # clearance the avoidance's sphere-model penetration cost asks for
+    # -- timing (`timing.py`)
+    retime: bool = True  # time the path at the target payload (off: the given durations as they are)
+    timing: str = "uniform"  # "uniform": one uniform time scaling (`core.retime.minimal_duration`);
+    # "time-optimal": `pipeline.refine.time_optimal.time_optimal_trajectory` (non-uniform, jerk-limited)
+    limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
+    time_scaling_rounds: int = 3  # grid rounds of the uniform scaling's search (each 8x finer): durations at
+    # most 0.2% above the shortest (6 rounds: 4e-6), 0.06 ms a 9 kg try sooner
+
+    def __post_init__(self) -> None:
+        weights = np.asarray(self.repair_joint_weights, dtype=float)
+        if weights.shape != (7,) or not np.all(weights > 0):
+            raise ValueError(f"repair_joint_weights must be 7 positive numbers, got {self.repair_joint_weights!r}")
+        if self.timing not in TIMINGS:
+            raise ValueError(f"timing must be one of {list(TIMINGS)}, got {self.timing!r}")
+        if len(self.profile_scales) != 3 or not all(s > 0 for s in self.profile_scales):
+            raise ValueError(f"profile_scales must be 3 positive numbers, got {self.profile_scales!r}")
+        for name in ("limit_passes", "repair_steps", "avoid_steps", "time_scaling_rounds"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.avoid_check_every < 1:
+            raise ValueError(f"avoid_check_every must be >= 1, got {self.avoid_check_every}")
+        if not 0 < self.limit_scale <= 1:
+            raise ValueError(f"limit_scale must be in (0, 1], got {self.limit_scale}")

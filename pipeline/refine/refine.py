@@ -1,0 +1,115 @@
+"""From paths to executable trajectories, for any planner: `Refiner.refine` takes a batch of paths in
+normalized time (positions, optionally with the sampler's own velocities and accelerations) through
+
+1. the projection onto the integration and boundary constraints, or the re-derivation of the
+   derivatives from the positions, and the limit passes (`limits.py`);
+2. the static-torque repair of paths that cannot hold the payload at rest inside (`repair.py`);
+3. a collision screen of each path (SPEC 6.7 on the positions, which a time scaling leaves alone;
+   remembered, so the validator does not repeat it) and, when the caller allows the time, the
+   covariant collision avoidance of the colliding ones (`avoid.py`);
+4. the timing at the target payload (`timing.py`): uniform by default, or time-optimal.
+
+Stages 1 and 2 run on the whole batch at once; each candidate is screened and timed only when the
+caller reaches it, so a planner that takes the first valid candidate pays for one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import torch
+
+from pipeline.core.dynamics import PayloadDynamics
+from pipeline.core.spheres import TorchPanda
+from pipeline.core.tasks import Task
+from pipeline.core.validity import first_collision
+from pipeline.planners.base import Trajectory
+from pipeline.refine.avoid import avoid_collisions
+from pipeline.refine.config import RefineConfig
+from pipeline.refine.limits import constrained_profiles
+from pipeline.refine.repair import repaired_profiles
+from pipeline.refine.timing import optimal_timing, uniform_timing
+
+COLLISION_FAILURE = "SPEC 6.7: collision along the sampled path"
+
+
+def _batch(name: str, x, shape: tuple[int, ...] | None) -> np.ndarray:
+    """x as a float array of `shape` ((B, N, 7) when None, N >= 2), or a ValueError naming it."""
+    arr = np.asarray(x, dtype=float)
+    if shape is None:
+        if arr.ndim != 3 or arr.shape[2] != 7 or arr.shape[1] < 2:
+            raise ValueError(f"{name} must be a batch of paths (B, N, 7) with N >= 2, got shape {arr.shape}")
+    elif arr.shape != shape:
+        raise ValueError(f"{name} must have the paths' shape {shape}, got {arr.shape}")
+    return arr
+
+
+class Refiner:
+    """The refinement chain with its settings (`RefineConfig`) and the payload dynamics it times and
+    repairs with; one per planner, reused for every task."""
+
+    def __init__(self, config: RefineConfig | None = None, dynamics: PayloadDynamics | None = None):
+        self.config = config or RefineConfig()
+        self.dynamics = dynamics or PayloadDynamics()
+        self._repair_metric = np.asarray(self.config.repair_joint_weights, dtype=float)
+        self.sphere_model = TorchPanda(torch.float32)  # the differentiable Panda the avoidance descends on
+
+    def refine(self, task: Task, q, dq=None, ddq=None, durations=None,
+               avoid_until: float | None = None) -> Iterator[Trajectory | str]:
+        """The candidates of a batch of paths q (B, N, 7) in normalized time as trajectories, in order,
+        or the reason a candidate was dropped. `dq`, `ddq` (B, N, 7): the paths' own derivatives in
+        normalized time (both or neither; re-derived from the positions when absent); `durations` (B,):
+        the durations to keep where the limits allow (None: as short as they allow). With `avoid_until`
+        (a time.perf_counter deadline) and obstacles, the colliding candidates come last, moved out of
+        collision first. The batch stages run now; each candidate is timed when the iterator reaches it."""
+        cfg = self.config
+        q = _batch("q", q, None)
+        if (dq is None) != (ddq is None):
+            raise ValueError("dq and ddq must be given together (or neither: derived from the positions)")
+        if dq is not None:
+            dq, ddq = _batch("dq", dq, q.shape), _batch("ddq", ddq, q.shape)
+        if durations is None:
+            if not cfg.retime:
+                raise ValueError("durations are required when the refiner does not retime (RefineConfig.retime=False)")
+            durations = np.zeros(len(q))
+        else:
+            durations = np.asarray(durations, dtype=float)
+            if durations.shape != (len(q),) or not np.all(np.isfinite(durations)) or np.any(durations < 0):
+                raise ValueError(f"durations must be {len(q)} finite numbers >= 0 (one per path), got {durations!r}")
+            if not cfg.retime and np.any(durations <= 0):
+                raise ValueError("durations must be > 0 when the refiner does not retime (RefineConfig.retime=False)")
+        q, dq, ddq = constrained_profiles(task, q, dq, ddq, cfg)
+        if cfg.repair_steps:
+            q, dq, ddq = repaired_profiles(task, q, dq, ddq, self.dynamics, cfg, self._repair_metric)
+        if avoid_until is None or not cfg.avoid_steps or not len(task.obstacles):
+            return (self._timed(task, q[i], dq[i], ddq[i], durations[i]) for i in range(len(q)))
+        return self._avoiding(task, q, dq, ddq, durations, avoid_until)
+
+    def _avoiding(self, task: Task, q, dq, ddq, durations, deadline: float) -> Iterator[Trajectory | str]:
+        """The candidates whose path is free first, then, only when none of them was taken, the
+        colliding ones moved out of collision (`avoid.avoid_collisions`)."""
+        colliding = []
+        for i in range(len(q)):
+            if first_collision(task, q[i]) >= 0:
+                colliding.append(i)
+            else:
+                yield self._timed(task, q[i], dq[i], ddq[i], durations[i])
+        if colliding:
+            moved = avoid_collisions(task, q[colliding], self.config, self.sphere_model, deadline)
+            for j, i in enumerate(colliding):
+                yield self._timed(task, moved[0][j], moved[1][j], moved[2][j], durations[i])
+
+    def _timed(self, task: Task, q, dq, ddq, duration: float) -> Trajectory | str:
+        """One profile in normalized time -> a trajectory (`timing.py`), or why not: its path collides
+        (checked first: no timing changes that) or the timing found none within the limits."""
+        cfg = self.config
+        if cfg.screen_collisions and first_collision(task, q) >= 0:
+            return COLLISION_FAILURE
+        if cfg.timing == "uniform" or not cfg.retime:
+            return uniform_timing(task, q, dq, ddq, duration, self.dynamics, cfg)
+        traj = optimal_timing(task, q, duration, self.dynamics, cfg)
+        if isinstance(traj, Trajectory) and cfg.screen_collisions and not np.array_equal(traj.q, q) \
+                and first_collision(task, traj.q) >= 0:  # resampled along the path: screened again
+            return COLLISION_FAILURE
+        return traj
