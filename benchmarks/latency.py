@@ -77,6 +77,7 @@ def main() -> None:
     from pipeline.core.validity import Validator
     from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig
     from pipeline.plan import seed_process
+    from pipeline.refine import RefineConfig
     from pipeline.planners.classical import ToppraTorque
 
     torch.set_num_threads(1)
@@ -98,8 +99,8 @@ def main() -> None:
             "one first try": (args.checkpoint[0], SamplerConfig(first_tries=1)),
             "K=8 batches only": (args.checkpoint[0], SamplerConfig(first_batch=0)),
             "first round one batch of 2": (args.checkpoint[0], SamplerConfig(first_batch=2, first_tries=1)),
-            "no collision screening before timing": (args.checkpoint[0], SamplerConfig(screen_collisions=False)),
-            "no collision avoidance in the batches": (args.checkpoint[0], SamplerConfig(avoid_steps=0)),
+            "no collision screening before timing": (args.checkpoint[0], SamplerConfig(refine=RefineConfig(screen_collisions=False))),
+            "no collision avoidance in the batches": (args.checkpoint[0], SamplerConfig(refine=RefineConfig(avoid_steps=0))),
             "oneDNN convolutions": (args.checkpoint[0], SamplerConfig(mkldnn=True)),
             "first tries through the checkpoint's own network (no -x0 sibling)":
                 (args.checkpoint[0], SamplerConfig(first_checkpoint="")),

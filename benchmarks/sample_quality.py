@@ -113,12 +113,13 @@ def main() -> None:
 
 
 def _projected(planner, task, raw):
-    """The planner's projection and re-derivation of one raw sample (`to_trajectories` before the
-    repair)."""
+    """The planner's projection and re-derivation of one raw sample (the refiner's first stage, before
+    its limit passes and repair)."""
     from pipeline.core.projection import project_profile, project_rederived
 
-    project = project_rederived if planner.cfg.rederive else project_profile
-    return project(raw[..., :7], raw[..., 7:14], raw[..., 14:21], task.start, task.goal, planner._scales)
+    cfg = planner.refiner.config
+    project = project_rederived if cfg.rederive else project_profile
+    return project(raw[..., :7], raw[..., 7:14], raw[..., 14:21], task.start, task.goal, cfg.profile_scales)
 
 
 if __name__ == "__main__":

@@ -39,8 +39,12 @@ def main() -> None:
     import torch
 
     import pipeline.core.validity as validity
-    from pipeline.core.tasks import load_tasks
     import pipeline.diffusion.sampling as sampling
+    import pipeline.refine.limits as limits
+    import pipeline.refine.refine as refine
+    import pipeline.refine.repair as repair
+    import pipeline.refine.timing as timing
+    from pipeline.core.tasks import load_tasks
     from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig
     from pipeline.planners.base import run_task
 
@@ -70,12 +74,13 @@ def main() -> None:
 
     planner._nets.update({key: network for key, value in planner._nets.items() if value is net})
     timed(sampling, "endpoint_payload_failure", "endpoint check")
-    timed(sampling, "first_collision", "collision screen")
-    timed(sampling, "minimal_duration", "time scaling")
+    timed(refine, "first_collision", "collision screen")
+    timed(timing, "minimal_duration", "time scaling")
     timed(planner, "_denoise", "denoising call")
-    timed(sampling, "project_rederived", "projection and re-derivation")
-    timed(planner, "_rederived", "later re-derivations")
-    timed(planner, "_repaired_profiles", "repair check")
+    timed(limits, "project_rederived", "projection and re-derivation")
+    for module in (limits, repair):  # the refiner's modules that re-derive (the first tries never avoid)
+        timed(module, "rederived", "later re-derivations")
+    timed(refine, "repaired_profiles", "repair check")
     timed(planner.validator, "_check", "validation")
     validator = validity.Validator(planner.dynamics)
     tasks = [t.with_payload(args.payload) for t in load_tasks(args.tasks)[: args.n]]

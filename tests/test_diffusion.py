@@ -19,8 +19,14 @@ from pipeline.datagen import DataParams, generate
 from pipeline.diffusion import encodings as enc
 from pipeline.diffusion.checkpoint import CheckpointError, load_checkpoint
 from pipeline.diffusion.data import load_arrays
-from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig
+from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig, sampled_durations
+from pipeline.refine import RefineConfig
 from pipeline.train import TrainConfig, train
+
+
+def refined(planner: DiffusionPlanner, task: Task, raw: np.ndarray, **kw):
+    """A sampled batch through the planner's refiner, as `plan` sends it: candidates or reasons."""
+    return planner.refiner.refine(task, raw[..., :7], raw[..., 7:14], raw[..., 14:21], sampled_durations(raw), **kw)
 
 
 def test_encodings_follow_the_paper():
@@ -120,8 +126,8 @@ def test_inpainting_holds_endpoints(overfit):
     from pipeline.task_sampler import TABLE
 
     task = Task("x", arrays["start"][0], arrays["goal"][0], 0.5 * arrays["label"][0], [TABLE])
-    planner = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(candidates=4, guidance_beta=0.0, project=False,
-                                                                        retime=False))
+    planner = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(candidates=4, guidance_beta=0.0,
+                                                                        refine=RefineConfig(project=False, retime=False)))
     raw = planner._denoise(task, 4)
     assert np.allclose(raw[:, 0, :7], task.start, atol=1e-5) and np.allclose(raw[:, -1, :7], task.goal, atol=1e-5)
     assert np.allclose(raw[:, [0, -1], 7:21], 0.0, atol=1e-5)
@@ -154,7 +160,7 @@ def test_first_tries_of_the_x0_network_beat_the_noise_network_and_an_untrained_o
     def valid_samples(planner):
         ok = 0
         for task in tasks:
-            trajs = planner.to_trajectories(task, planner._denoise(task, 4, guide=False, first=True))
+            trajs = refined(planner, task, planner._denoise(task, 4, guide=False, first=True))
             ok += sum(not isinstance(tr, str) and validator.check(task, tr.t, tr.q, tr.qd, tr.qdd).valid for tr in trajs)
         return ok
 
@@ -209,7 +215,8 @@ def test_noise_predictor_samples_noise_and_the_x0_predictor_samples_paths():
         for task in load_tasks(EVAL_TASKS)[:30]:
             raw = planner._denoise(task, 4, guide=False, first=True)
             rough.append(np.abs(np.diff(planner.norm.normalize_q(raw[..., :7]), axis=1)).mean())
-            q = project_profile(raw[..., :7], raw[..., 7:14], raw[..., 14:21], task.start, task.goal, planner._scales)[0]
+            q = project_profile(raw[..., :7], raw[..., 7:14], raw[..., 14:21], task.start, task.goal,
+                                planner.refiner.config.profile_scales)[0]
             moved.append(np.abs(q - raw[..., :7]).mean())
         return float(np.mean(rough)), float(np.mean(moved))
 
@@ -232,25 +239,26 @@ def wedged_task():
 def test_collision_avoidance_moves_colliding_paths_out_and_leaves_the_endpoints(wedged_task):
     from pipeline.core.robot import Q_MAX, Q_MIN
     from pipeline.core.validity import first_collision
-    from pipeline.diffusion.sampling import _covariant_metric
+    from pipeline.refine import avoid_collisions, covariant_metric, rederived
 
     task = wedged_task
     planner = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=0))
+    cfg, panda = planner.refiner.config, planner.refiner.sphere_model
     raw = planner._denoise(task, 32)
-    q = planner._rederived(task, project_profile(raw[..., :7], raw[..., 7:14], raw[..., 14:21], task.start,
-                                                 task.goal, planner._scales)[0])[0]
+    q = rederived(task, project_profile(raw[..., :7], raw[..., 7:14], raw[..., 14:21], task.start,
+                                        task.goal, cfg.profile_scales)[0], cfg.profile_scales)[0]
     assert all(first_collision(task, path) >= 0 for path in q)
-    moved, dq, ddq = planner._avoid(q, task)
+    moved, dq, ddq = avoid_collisions(task, q, cfg, panda)
     assert np.allclose(moved[:, 0], task.start) and np.allclose(moved[:, -1], task.goal)
     assert np.allclose(dq[:, [0, -1]], 0) and np.allclose(ddq[:, [0, -1]], 0)
     assert np.all(moved >= Q_MIN - 1e-3) and np.all(moved <= Q_MAX + 1e-3)
     free = sum(first_collision(task, path) < 0 for path in moved)
     assert free >= 3, free  # measured 5 of 32 (14 of 80 valid in batches of 8 through the planner's own path)
-    one_step = planner._avoid(q, task, deadline=0.0)[0]  # a passed deadline: one step, then stop
-    assert np.abs(one_step - q).max() < 3 * planner.cfg.avoid_step_rad
+    one_step = avoid_collisions(task, q, cfg, panda, deadline=0.0)[0]  # a passed deadline: one step, then stop
+    assert np.abs(one_step - q).max() < 3 * cfg.avoid_step_rad
     assert sum(first_collision(task, path) < 0 for path in one_step) < free
     # the covariant step bends the whole path: a push on one state moves its neighbours smoothly
-    bump = _covariant_metric(64).numpy()[:, 20]
+    bump = covariant_metric(64).numpy()[:, 20]
     assert bump.argmax() == 20 and bump[10] > 0.3 * bump[20] and np.all(np.abs(np.diff(bump, 2)) < 0.05)
 
 
@@ -264,7 +272,7 @@ def test_batches_solve_the_wedged_start_only_with_collision_avoidance(wedged_tas
     task = wedged_task
     validator = Validator()
     for seed in (0, 1):
-        off = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=seed, avoid_steps=0)).plan(task, time.perf_counter() + 60)
+        off = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=seed, refine=RefineConfig(avoid_steps=0))).plan(task, time.perf_counter() + 60)
         assert off.trajectory is None and "6.7" in off.failure, off.failure
         on = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=seed)).plan(task, time.perf_counter() + 60)
         traj = on.trajectory
@@ -438,7 +446,7 @@ def test_paths_past_a_position_limit_are_clipped_and_derived_again(overfit):
     arrays = load_arrays(root / "ds")
     task = Task("x", arrays["start"][0], arrays["goal"][0], 2.0, [TABLE])
     cfg = dict(screen_collisions=False, repair_steps=0)
-    raw = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(**cfg))._denoise(task, 4)
+    raw = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(refine=RefineConfig(**cfg)))._denoise(task, 4)
     n = raw.shape[1]
     bump = np.linspace(task.start, task.goal, n)
     lift = Q_MAX[3] + 0.3 - min(task.start[3], task.goal[3])
@@ -448,12 +456,12 @@ def test_paths_past_a_position_limit_are_clipped_and_derived_again(overfit):
     raw[..., 14:21] = np.gradient(raw[0, :, 7:14], 1.0 / (n - 1), axis=0)
 
     def excess(planner):
-        trajs = [tr for tr in planner.to_trajectories(task, raw.copy()) if not isinstance(tr, str)]
+        trajs = [tr for tr in refined(planner, task, raw.copy()) if not isinstance(tr, str)]
         assert len(trajs) == 4
         return trajs, max(float(np.max(np.maximum(tr.q - Q_MAX, Q_MIN - tr.q))) for tr in trajs)
 
-    _, before = excess(DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(limit_passes=0, **cfg)))
-    trajs, after = excess(DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(**cfg)))
+    _, before = excess(DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(refine=RefineConfig(limit_passes=0, **cfg))))
+    trajs, after = excess(DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(refine=RefineConfig(**cfg))))
     assert before > 0.1 and after <= 0.0, (before, after)
     validator = Validator()
     for tr in trajs:
@@ -482,24 +490,25 @@ def test_static_torque_repair_moves_the_wrist_before_the_shoulder():
     is brought under REPAIR_LIMIT_SCALE x the limits by a few Gauss-Newton steps, mostly of the wrist
     (the repair's joint metric; with equal weights the shoulder moved as far as the wrist, 0.3 rad);
     the endpoints and the states that were already inside stay put."""
+    from pipeline.core.dynamics import PayloadDynamics
     from pipeline.core.robot import TAU_MAX
     from pipeline.core.tasks import Task
-    from pipeline.diffusion.sampling import REPAIR_LIMIT_SCALE
+    from pipeline.refine import REPAIR_LIMIT_SCALE, repair_static_torque
     from pipeline.task_sampler import TABLE
 
     start = np.array([-0.3269, -0.1707, -0.375, -2.6584, -0.1037, 2.4966, 0.8852])
     goal = np.array([-2.6095, -1.7628, 1.384, -1.403, 1.7936, 1.4224, -1.2976])
     task = Task("repair", start, goal, 9.0, [TABLE])
-    planner = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(repair_steps=6))
+    dynamics = PayloadDynamics()
     q = np.linspace(start, goal, 64)[None]
-    tau = planner.dynamics.static_torque(q[0], 9.0)
+    tau = dynamics.static_torque(q[0], 9.0)
     over = np.any(np.abs(tau) > REPAIR_LIMIT_SCALE * TAU_MAX, axis=1)
     assert np.max(np.abs(tau) / TAU_MAX) > 1.7 and over.sum() > 10
-    repaired = planner._repair(q, task, tau[None])[0]
-    after = np.abs(planner.dynamics.static_torque(repaired, 9.0)) / TAU_MAX
+    repaired = repair_static_torque(q, task, tau[None], dynamics, RefineConfig(repair_steps=6))[0]
+    after = np.abs(dynamics.static_torque(repaired, 9.0)) / TAU_MAX
     assert np.max(after) <= REPAIR_LIMIT_SCALE, np.max(after)
     assert np.array_equal(repaired[~over], q[0][~over])  # the endpoints among them
     moved = np.max(np.abs(repaired - q[0]), axis=0)
     assert moved[:2].max() < 0.5 * moved[4:].max(), moved
     with pytest.raises(ValueError, match="repair_joint_weights"):
-        DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(repair_joint_weights=(1.0, 0.0, 1.0)))
+        RefineConfig(repair_joint_weights=(1.0, 0.0, 1.0))

@@ -1,0 +1,134 @@
+"""The refinement chain (`pipeline.refine.Refiner`) on paths of real tasks."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from pipeline.core.robot import NDOF, Q_MAX, Q_MIN, TAU_MAX
+from pipeline.core.tasks import Task
+from pipeline.core.validity import Validator, first_collision
+from pipeline.planners.base import Trajectory
+from pipeline.refine import (COLLISION_FAILURE, REPAIR_LIMIT_SCALE, STATIC_TORQUE_FAILURE, RefineConfig, Refiner)
+from pipeline.task_sampler import TABLE
+
+
+@pytest.fixture(scope="module")
+def validator() -> Validator:
+    return Validator()
+
+
+@pytest.fixture(scope="module")
+def refiner(validator) -> Refiner:
+    return Refiner(dynamics=validator.dynamics)
+
+
+def straight(task: Task, n: int = 64) -> np.ndarray:
+    """The straight joint-space path from start to goal, as a batch of one (1, n, 7)."""
+    return np.linspace(task.start, task.goal, n)[None]
+
+
+def test_straight_line_of_a_real_task_becomes_a_valid_trajectory(spec_tasks, refiner, validator):
+    """A free straight path of a reference task, positions only: its derivatives are re-derived, the
+    timing is as short as the limits allow, and the validator accepts it. A longer duration asked for
+    is kept; a shorter one than the limits allow is not."""
+    task = spec_tasks["h424242-0000"]
+    assert first_collision(task, straight(task)[0]) < 0
+    (fastest,) = list(refiner.refine(task, straight(task)))
+    assert isinstance(fastest, Trajectory), fastest
+    assert fastest.q.shape == fastest.qd.shape == fastest.qdd.shape == (64, NDOF)
+    assert np.allclose(fastest.q[[0, -1]], [task.start, task.goal], atol=1e-12) and np.allclose(fastest.qd[[0, -1]], 0, atol=1e-9)
+    verdict = validator.check(task, fastest.t, fastest.q, fastest.qd, fastest.qdd)
+    assert verdict.valid, verdict.reason
+    t_min = fastest.t[-1]
+    slow, clipped = refiner.refine(task, np.repeat(straight(task), 2, axis=0), durations=[3.0 * t_min, 0.5 * t_min])
+    assert slow.t[-1] == pytest.approx(3.0 * t_min) and clipped.t[-1] == pytest.approx(t_min)
+    assert validator.check(task, slow.t, slow.q, slow.qd, slow.qdd).valid
+    # a slower timing of the same path is the same path (to the rounding of a batch of two): uniform
+    # scaling leaves the positions alone
+    assert np.allclose(slow.q, fastest.q, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("task_id", ["h424242-0001-blocked", "h424242-0004"])
+def test_a_path_through_an_obstacle_is_freed_by_the_avoidance_or_reported(spec_tasks, refiner, validator, task_id):
+    """A straight path through a box: without time for the avoidance it is reported as colliding;
+    with it the candidate is either a trajectory whose path is free (and valid) with the task's
+    endpoints, or still reported as colliding, never a colliding trajectory."""
+    task = spec_tasks[task_id]
+    line = straight(task)
+    assert first_collision(task, line[0]) >= 0
+    assert list(refiner.refine(task, line)) == [COLLISION_FAILURE]
+    (moved,) = list(refiner.refine(task, line, avoid_until=time.perf_counter() + 30.0))
+    if isinstance(moved, str):
+        assert moved == COLLISION_FAILURE
+        return
+    assert first_collision(task, moved.q) < 0
+    assert np.allclose(moved.q[0], task.start, atol=1e-12) and np.allclose(moved.q[-1], task.goal, atol=1e-12)
+    assert np.all(moved.q >= Q_MIN) and np.all(moved.q <= Q_MAX)
+    verdict = validator.check(task, moved.t, moved.q, moved.qd, moved.qdd)
+    assert verdict.valid, verdict.reason
+
+
+def test_avoidance_frees_the_blocked_straight_path(spec_tasks, refiner):
+    """The reference task whose straight path a box blocks is one the covariant avoidance solves."""
+    task = spec_tasks["h424242-0001-blocked"]
+    (moved,) = list(refiner.refine(task, straight(task), avoid_until=time.perf_counter() + 30.0))
+    assert isinstance(moved, Trajectory) and first_collision(task, moved.q) < 0, moved
+
+
+def test_a_path_that_cannot_hold_the_payload_at_rest_is_repaired(validator):
+    """A straight path whose middle cannot hold 9 kg at rest (the wrist at 1.8x its limit): no timing
+    can make it valid, so without the repair it is dropped with that reason; with it the path's
+    static torque comes under the repair's threshold and the trajectory is valid."""
+    start = np.array([-0.3269, -0.1707, -0.375, -2.6584, -0.1037, 2.4966, 0.8852])
+    goal = np.array([-2.6095, -1.7628, 1.384, -1.403, 1.7936, 1.4224, -1.2976])
+    task = Task("repair", start, goal, 9.0, [TABLE])
+    line = straight(task)
+    assert np.max(np.abs(validator.dynamics.static_torque(line[0], 9.0)) / TAU_MAX) > 1.7
+    assert list(Refiner(RefineConfig(repair_steps=0), validator.dynamics).refine(task, line)) == [STATIC_TORQUE_FAILURE]
+    (repaired,) = list(Refiner(RefineConfig(), validator.dynamics).refine(task, line))
+    assert isinstance(repaired, Trajectory), repaired
+    assert np.max(np.abs(validator.dynamics.static_torque(repaired.q, 9.0)) / TAU_MAX) <= 1.0
+    assert np.max(np.abs(validator.dynamics.static_torque(repaired.q[1:-1], 9.0)) / TAU_MAX) < REPAIR_LIMIT_SCALE + 0.01
+    verdict = validator.check(task, repaired.t, repaired.q, repaired.qd, repaired.qdd)
+    assert verdict.valid, verdict.reason
+
+
+def test_sampled_derivatives_are_projected_and_kept_consistent(spec_tasks, refiner, validator):
+    """Positions with velocity and acceleration channels that disagree with them (as a sampler's do) come
+    out integrating consistently (SPEC 6.4 after the timing) and start and end at rest."""
+    task = spec_tasks["h424242-0000"]
+    rng = np.random.default_rng(0)
+    q = straight(task).repeat(3, axis=0) + rng.normal(0.0, 0.01, (3, 64, NDOF))
+    dq, ddq = rng.normal(0.0, 1.0, q.shape), rng.normal(0.0, 10.0, q.shape)
+    out = list(refiner.refine(task, q, dq, ddq, durations=np.full(3, 2.0)))
+    assert len(out) == 3
+    for traj in out:
+        assert isinstance(traj, Trajectory), traj
+        assert np.allclose(traj.q[[0, -1]], [task.start, task.goal], atol=1e-9)
+        h = np.diff(traj.t)[:, None]
+        assert np.allclose(np.diff(traj.q, axis=0), h / 2 * (traj.qd[1:] + traj.qd[:-1]), atol=1e-9)
+        assert validator.check(task, traj.t, traj.q, traj.qd, traj.qdd).valid
+
+
+def test_bad_shapes_and_settings_give_a_clear_value_error(spec_tasks, refiner):
+    task = spec_tasks["h424242-0000"]
+    line = straight(task)
+    with pytest.raises(ValueError, match=r"q must be a batch of paths \(B, N, 7\)"):
+        refiner.refine(task, line[0])
+    with pytest.raises(ValueError, match=r"q must be a batch"):
+        refiner.refine(task, line[..., :6])
+    with pytest.raises(ValueError, match="dq must have the paths' shape"):
+        refiner.refine(task, line, line[:, :10], line)
+    with pytest.raises(ValueError, match="dq and ddq"):
+        refiner.refine(task, line, dq=line)
+    with pytest.raises(ValueError, match="durations"):
+        refiner.refine(task, line, durations=[1.0, 2.0])
+    with pytest.raises(ValueError, match="durations are required"):
+        Refiner(RefineConfig(retime=False)).refine(task, line)
+    with pytest.raises(ValueError, match="timing"):
+        RefineConfig(timing="fastest")
+    with pytest.raises(ValueError, match="avoid_steps"):
+        RefineConfig(avoid_steps=-1)
