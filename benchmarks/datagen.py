@@ -17,7 +17,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from pipeline.datagen import DataParams, Layout, map_shards
+from pipeline.data.generate import Layout, map_shards
+from pipeline.data.stages import DataParams
 
 
 def main() -> None:

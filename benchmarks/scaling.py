@@ -22,7 +22,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from pipeline.datagen import DataParams, generate
+from pipeline.data.generate import generate
+from pipeline.data.stages import DataParams
 
 
 def _run(p: DataParams) -> dict:

@@ -23,25 +23,32 @@ def _cmd_tasks(args) -> int:
 
 
 def _data_section(args) -> dict:
+    """The `data` section of --params; without --params, {}: DataParams' own defaults, which are
+    params.yaml's (tests/test_params.py), so the command needs no params file where it runs."""
     from pipeline.params import load_params, section
 
+    if args.params is None:
+        return {}
     return dict(section(load_params(args.params), "data", args.params))
 
 
 def _cmd_stage(args) -> int:
-    from pipeline.datagen import DataParams, Layout, finalize_dataset, map_shards
+    from pipeline.data.dataset import finalize_dataset
+    from pipeline.data.generate import Layout, map_shards
+    from pipeline.data.stages import DataParams
 
     p = DataParams.from_dict(_data_section(args))
-    layout = Layout()
+    layout = Layout(tasks=Path(args.tasks), paths=Path(args.paths), timed=Path(args.timed), dataset=Path(args.dataset))
     map_shards(args.stage, p, list(range(p.n_shards)), layout)
     if args.stage == "label":
-        m = finalize_dataset(p, layout.dataset, Path("reports/data"))
+        m = finalize_dataset(p, layout.dataset, Path(args.report))
         print(f"{m['rows']} valid trajectories of {m['attempted']} attempted; rejects {m['rejects']}")
     return 0
 
 
 def _cmd_datagen(args) -> int:
-    from pipeline.datagen import DataParams, generate
+    from pipeline.data.generate import generate
+    from pipeline.data.stages import DataParams
 
     raw = _data_section(args)
     for key, val in (("n_tasks", args.n), ("seed", args.seed), ("executor", args.executor),
@@ -117,19 +124,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.set_defaults(func=_cmd_tasks)
 
-    p = sub.add_parser("stage", help="run one DVC data stage over all shards (reads params.yaml)")
+    p = sub.add_parser("stage", help="run one DVC data stage over all shards (the folders default to the "
+                                     "repository's data/ and datasets/)")
     p.add_argument("stage", choices=["tasks", "plan", "time", "label"])
-    p.add_argument("--params", default="params.yaml")
+    p.add_argument("--params", help="params file with a `data` section (default: the package's own "
+                                    "defaults, those of the repository's params.yaml)")
+    p.add_argument("--tasks", default="data/tasks", help="task files per shard: out of `tasks`, into the others")
+    p.add_argument("--paths", default="data/paths", help="planned paths per shard: out of `plan`, into `time`")
+    p.add_argument("--timed", default="data/timed", help="timed trajectories per shard: out of `time`, into `label`")
+    p.add_argument("--dataset", default="datasets/panda-tabletop", help="the labelled dataset: out of `label`")
+    p.add_argument("--report", default="reports/data", help="`label`: folder for the label histogram PNG and "
+                                                            "the summary JSON (DVC metrics)")
     p.set_defaults(func=_cmd_stage)
 
     p = sub.add_parser("datagen", help="tasks -> plan -> time -> label end to end, resumable")
-    p.add_argument("--n", type=int, help="tasks to attempt (default: params.yaml data.n_tasks)")
+    p.add_argument("--n", type=int, help="tasks to attempt (default: the params' data.n_tasks)")
     p.add_argument("--seed", type=int)
     p.add_argument("--executor", choices=["local", "ray"])
     p.add_argument("--address", help="Ray head: auto, HOST:6379 or ray://HOST:10001; needs --executor ray")
     p.add_argument("--workers", type=int, help="worker processes, or CPUs of the local Ray; ignored with --address")
-    p.add_argument("--shard-size", type=int, help="tasks per shard (default: params.yaml data.shard_size)")
-    p.add_argument("--params", default="params.yaml")
+    p.add_argument("--shard-size", type=int, help="tasks per shard (default: the params' data.shard_size)")
+    p.add_argument("--params", help="params file with a `data` section (default: the package's own "
+                                    "defaults, those of the repository's params.yaml)")
     p.add_argument("--report", help="folder for the label histogram PNG and summary JSON")
     p.add_argument("--out", required=True)
     p.set_defaults(func=_cmd_datagen)

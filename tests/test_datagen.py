@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import asdict
+from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -14,7 +16,9 @@ from pipeline.core.dynamics import PayloadDynamics, trajectory_max_payload
 from pipeline.core.tasks import Task, load_tasks
 from pipeline.core.scene import Box
 from pipeline.core.validity import Validator
-from pipeline.datagen import DataParams, generate, shard_is_complete
+from pipeline.data.dataset import shard_is_complete
+from pipeline.data.generate import generate
+from pipeline.data.stages import DataGenError, DataParams
 from pipeline.shards import read_matrix, shard_name
 
 TINY = DataParams(seed=5, n_tasks=6, shard_size=3, workers=2)
@@ -86,8 +90,6 @@ def test_resume_regenerates_missing_and_corrupted_shards_identically(dataset, tm
 
 
 def test_bad_params_are_rejected_with_the_key_named():
-    from pipeline.datagen import DataGenError
-
     with pytest.raises(DataGenError, match="n_tasks"):
         DataParams.from_dict({"n_tasks": 0})
     with pytest.raises(DataGenError, match="bogus"):
@@ -111,3 +113,60 @@ def test_cli_tasks_then_validate_rejects_bad_file(tmp_path):
     assert run.returncode == 2
     assert "Traceback" not in run.stderr
     assert doc["tasks"][1]["id"] in run.stderr and "start" in run.stderr
+
+
+# ---------------------------------------------------------------- the installed CLI, from any directory
+
+SUPERNOMINAL = Path(sys.executable).with_name("supernominal")
+TIMING = {"plan_time_s"}  # wall-clock: the only column allowed to differ between runs
+
+
+def _same_shards(a: Path, b: Path) -> int:
+    """Asserts that the datasets a and b hold the same shards, every column but the timing equal."""
+    ma, mb = (json.loads((d / "manifest.json").read_text()) for d in (a, b))
+    assert [(e["name"], e["rows"]) for e in ma["shards"]] == [(e["name"], e["rows"]) for e in mb["shards"]]
+    for entry in ma["shards"]:
+        ta, tb = pq.read_table(a / entry["name"]), pq.read_table(b / entry["name"])
+        assert ta.schema == tb.schema
+        for col in set(ta.column_names) - TIMING:
+            assert ta.column(col).equals(tb.column(col)), (entry["name"], col)
+    return ma["rows"]
+
+
+@pytest.fixture(scope="module")
+def cli_dataset(tmp_path_factory):
+    """`supernominal datagen` run in an empty folder, with no params file: the package's defaults."""
+    if not SUPERNOMINAL.exists():
+        pytest.skip("the supernominal entry point is not installed in this environment")
+    cwd = tmp_path_factory.mktemp("anywhere")
+    run = subprocess.run([str(SUPERNOMINAL), "datagen", "--n", "2", "--shard-size", "2", "--workers", "1", "--seed", "3",
+                          "--out", "ds", "--report", "report"], cwd=cwd, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    return cwd
+
+
+def test_installed_cli_runs_datagen_from_any_directory(cli_dataset):
+    out = cli_dataset / "ds"
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["params"] == dict(asdict(DataParams()), n_tasks=2, shard_size=2, workers=1, seed=3)
+    assert manifest["attempted"] == 2 and manifest["rows"] >= 1
+    assert (cli_dataset / "report" / "label_histogram.png").exists()
+    assert sorted(p.name for p in cli_dataset.iterdir()) == ["ds", "report"]  # nothing written elsewhere
+
+
+def test_stage_commands_write_where_they_are_told_and_give_the_datagen_dataset(cli_dataset, tmp_path, monkeypatch):
+    """The four DVC stage commands, run from another folder with every folder given explicitly,
+    make the dataset that `datagen` makes in one go (in this process: the CLI's start-up, not the
+    stages, is what a subprocess per command would add)."""
+    from pipeline.cli import main
+
+    params = tmp_path / "tiny.yaml"
+    params.write_text("data:\n  n_tasks: 2\n  shard_size: 2\n  workers: 1\n  seed: 3\n")
+    folders = ["--tasks", "work/t", "--paths", "work/p", "--timed", "work/tm", "--dataset", "out/ds",
+               "--report", "out/report"]
+    monkeypatch.chdir(tmp_path)
+    for stage in ("tasks", "plan", "time", "label"):
+        assert main(["stage", stage, "--params", str(params), *folders]) == 0, stage
+    assert {p.name for p in tmp_path.iterdir()} == {"tiny.yaml", "work", "out"}
+    assert (tmp_path / "out/report/datagen.json").exists()
+    assert _same_shards(cli_dataset / "ds", tmp_path / "out/ds") >= 1

@@ -19,7 +19,9 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline.datagen import DataGenError, DataParams, finalize_dataset, generate, shard_problem
+from pipeline.data.dataset import dir_lock, finalize_dataset, foreign_shards, shard_problem
+from pipeline.data.generate import generate
+from pipeline.data.stages import DataGenError, DataParams
 from pipeline.shards import sha256_file, shard_name, verify_shard
 
 P = DataParams(seed=11, n_tasks=12, shard_size=3, workers=2)
@@ -154,8 +156,6 @@ def test_shards_of_other_parameters_are_never_overwritten(reference, tmp_path):
         generate(replace(P, n_tasks=6), out, progress=False)
     assert {f.name: sha256_file(f) for f in out.iterdir()} == before
     # a different --n only moves the end of the last shard: that one is regenerated, not refused
-    from pipeline.datagen import foreign_shards
-
     p11 = replace(P, n_tasks=11)
     assert foreign_shards(out, p11) == [] and shard_problem(out, 3, p11) == "generated with other parameters"
     assert shard_problem(out, 2, p11) == ""
@@ -175,11 +175,9 @@ def test_records_of_the_older_format_are_adopted_when_the_manifest_vouches_for_t
 
 
 def test_a_second_writer_on_the_same_folder_is_refused(reference, tmp_path):
-    from pipeline.datagen import _dir_lock
-
     out = tmp_path / "ds"
     out.mkdir()
-    fd = _dir_lock(out)
+    fd = dir_lock(out)
     try:
         with pytest.raises(DataGenError, match="another"):
             generate(P, out, progress=False)
