@@ -16,6 +16,11 @@ Entity paths (all spatial data lives in the `panda_link0` frame, the SPEC world 
 * `/info`: the row's verdict (markdown `TextDocument`).
 
 Timeline: `time`, a duration in seconds equal to the trajectory's own time t (starting at t_0, normally 0).
+
+An exported 1 kHz command stream (`pipeline.export`: a `trajectory_msgs/msg/JointTrajectory` on
+`/joint_trajectory`) replays the same way, one sample per command at its time_from_start; the torque is
+that of SPEC section 2 at the payload of the file's metadata (0 kg when it has none), and `/info` adds the
+stream's SPEC 8 verdict.
 """
 
 from __future__ import annotations
@@ -194,6 +199,62 @@ def load_trajectory(mcap_path: str | os.PathLike, task_id: str | None = None, me
     return RecordedTrajectory(entry, t, np.asarray(q), np.asarray(qd), effort, fraction, stamps)
 
 
+def holds_joint_trajectory(mcap_path: str | os.PathLike) -> bool:
+    """Whether an MCAP file carries a JointTrajectory (an exported command stream) rather than a recording."""
+    from pipeline.export import JOINT_TRAJECTORY_SCHEMA
+
+    path = _check_path(mcap_path)
+    with open(path, "rb") as f:
+        summary = _open_reader(path, f).get_summary()
+    return summary is not None and any(s.name == JOINT_TRAJECTORY_SCHEMA for s in summary.schemas.values())
+
+
+def load_exported_stream(mcap_path: str | os.PathLike, task_id: str | None = None,
+                         method: str | None = None) -> tuple[Recording, RecordedTrajectory]:
+    """An exported 1 kHz command stream as a one-trajectory recording: the JointTrajectory's points, the
+    SPEC section 2 torque at the metadata's payload, the attached URDF and task. `task_id` / `method`,
+    when given, must be the file's own."""
+    from pipeline.core.dynamics import PayloadDynamics
+    from pipeline.export import EXPORT_METADATA_NAME, JOINT_TRAJECTORY_TOPIC, read_stream_mcap
+
+    path = _check_path(mcap_path)
+    try:
+        meta, stream = read_stream_mcap(path)
+    except ValueError as exc:
+        raise ValueError(f"replay: {exc}") from None
+    with open(path, "rb") as f:
+        reader = _open_reader(path, f)
+        attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+    tasks: dict[str, Task] = {}
+    if TASKS_ATTACHMENT in attachments:
+        try:
+            tasks = {t.id: t for t in parse_tasks(json.loads(attachments[TASKS_ATTACHMENT].decode("utf-8")))}
+        except (TaskFileError, ValueError) as exc:
+            raise ValueError(f"replay: {path}: attachment '{TASKS_ATTACHMENT}' is malformed ({exc})") from None
+    own_task, own_method = meta.get("task_id", path.stem), meta.get("method", "exported stream")
+    for asked, own, what in ((task_id, own_task, "task id"), (method, own_method, "method")):
+        if asked is not None and asked != own:
+            raise ValueError(f"replay: {path}: unknown {what} '{asked}' (the exported stream is '{own}')")
+    payload = meta.get("payload_kg")
+    duration = float(stream.time[-1] - stream.time[0])
+    entry = {"index": 0, "task_id": own_task, "method": own_method, "payload_kg": payload,
+             "success": meta.get("spec6_valid", True), "failure": meta.get("spec6_reason", ""),
+             "plan_time_s": None, "max_payload_kg": None, "recorded": True, "not_recorded_reason": "",
+             "topic_prefix": JOINT_TRAJECTORY_TOPIC, "n_samples": len(stream), "t0_s": float(stream.time[0]),
+             "duration_s": duration, "start_time_ns": 0, "end_time_ns": int(round(duration * 1e9))}
+    if "spec8_executable" in meta:
+        entry.update(spec8_executable=meta["spec8_executable"], spec8_reason=meta.get("spec8_reason", ""),
+                     spec8_worst={k[len("worst_"):]: v for k, v in meta.items() if k.startswith("worst_")},
+                     torque_rate_ratio=meta.get("torque_rate_ratio"))
+    effort = PayloadDynamics(load_panda()).torque(stream.q, stream.qd, stream.qdd, payload or 0.0)
+    urdf = attachments.get(URDF_ATTACHMENT)
+    recording = Recording(path, {"source": EXPORT_METADATA_NAME}, [entry], tasks,
+                          urdf.decode("utf-8") if urdf is not None else None)
+    traj = RecordedTrajectory(entry, stream.time, stream.q, stream.qd, effort, effort / TAU_MAX,
+                              np.round(stream.time * 1e9).astype(np.int64))
+    return recording, traj
+
+
 # ----------------------------------------------------------------------------------------------------
 # Rerun
 
@@ -262,6 +323,11 @@ def _info_markdown(entry: dict, task: Task | None) -> str:
         f"- plan time: {fmt(entry['plan_time_s'], ' s')}",
         f"- samples: {entry['n_samples']}, duration {fmt(entry['duration_s'], ' s')}",
     ]
+    if "spec8_executable" in entry:
+        worst = ", ".join(f"{k} {v:.3g}" for k, v in entry.get("spec8_worst", {}).items())
+        lines.append(f"- at 1 kHz (SPEC 8): **{'executable' if entry['spec8_executable'] else 'not executable'}**"
+                     + (f" ({entry['spec8_reason']})" if entry.get("spec8_reason") else "")
+                     + (f"; worst ratios: {worst}" if worst else ""))
     if task is not None:
         lines.append(f"- obstacles: {len(task.obstacles)} (table first)")
     return "\n".join(lines) + "\n"
@@ -375,7 +441,7 @@ def log_trajectory(rec, traj: RecordedTrajectory, urdf_text: str | None, task: T
 def replay(mcap_path: str | os.PathLike, task_id: str | None = None, save: str | os.PathLike | None = None,
            web: bool = False, *, method: str | None = None, open_browser: bool = True,
            block: bool = True) -> dict:
-    """Log one recorded trajectory of `mcap_path` to Rerun.
+    """Log one recorded trajectory of `mcap_path` (or the exported command stream it holds) to Rerun.
 
     `task_id` (and `method`) pick the trajectory; default the first recorded one. `save` writes an .rrd
     file; `web` hosts a gRPC server and the web viewer (and, with `block`, keeps serving until Ctrl-C);
@@ -385,8 +451,11 @@ def replay(mcap_path: str | os.PathLike, task_id: str | None = None, save: str |
     with `web=True, block=False` the server lives as long as that stream is referenced)."""
     import rerun as rr
 
-    recording = read_recording(mcap_path)
-    traj = load_trajectory(mcap_path, task_id, method, recording=recording)
+    if holds_joint_trajectory(mcap_path):
+        recording, traj = load_exported_stream(mcap_path, task_id, method)
+    else:
+        recording = read_recording(mcap_path)
+        traj = load_trajectory(mcap_path, task_id, method, recording=recording)
     entry = traj.entry
     bp = blueprint()
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"{entry['task_id']}/{entry['method']}/{entry['index']}")
@@ -426,7 +495,8 @@ def replay(mcap_path: str | os.PathLike, task_id: str | None = None, save: str |
 
 def register_cli(sub) -> None:
     p = sub.add_parser("replay", help="replay a recorded trajectory in Rerun (robot, obstacles, torque overlays)")
-    p.add_argument("mcap", help="recording written by `plan --record` or the evaluate stage")
+    p.add_argument("mcap", help="recording written by `plan --record` or the evaluate stage, or a stream written "
+                                "by `export` (JointTrajectory)")
     p.add_argument("--task", help="task id to show (default: the first recorded trajectory)")
     p.add_argument("--method", help="method to show when a task was recorded for several")
     p.add_argument("--save", help="write an .rrd file instead of opening a viewer")

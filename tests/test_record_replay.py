@@ -337,3 +337,40 @@ def test_replay_cli(tmp_path, recorded):
                           "--save", str(tmp_path / "x.rrd")], capture_output=True, text=True)
     assert bad.returncode == 2 and "nope" in bad.stderr and "Traceback" not in bad.stderr
     assert not (tmp_path / "x.rrd").exists()
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory, recorded):
+    """The first recorded trajectory exported as its 1 kHz command stream (pipeline.export)."""
+    from pipeline.export import ExportRequest, export_rows
+    from pipeline.planners import rows_table
+
+    folder = tmp_path_factory.mktemp("export")
+    traj = recorded["trajs"]["t0001"]
+    table = folder / "table.parquet"
+    pq.write_table(rows_table([{**recorded["rows"][0], "qd": traj[2], "qdd": traj[3]}]), table)
+    save_tasks(folder / "tasks.json", list(recorded["tasks"].values()))
+    (outcome,) = export_rows(ExportRequest(table, folder / "tasks.json", folder / "out"), log=lambda _: None)
+    assert not outcome.refused, outcome.refused
+    return {"path": next(p for p in outcome.written if p.suffix == ".mcap"), "traj": traj}
+
+
+def test_replay_exported_stream(tmp_path, exported, reference_torque):
+    from pipeline.core.execution import reference_stream
+
+    out = tmp_path / "stream.rrd"
+    result = replay(exported["path"], save=out)
+    stream = reference_stream(*exported["traj"])
+    assert (result["task_id"], result["method"], result["n_samples"]) == ("t0001", "diffusion-ddim/one-hot",
+                                                                         len(stream))
+    verify = subprocess.run([RERUN, "rrd", "verify", str(out)], capture_output=True, text=True, timeout=60)
+    assert verify.returncode == 0, verify.stderr
+    pct = 100 * np.abs(reference_torque.torque(stream.q, stream.qd, stream.qdd, 6.0)) / SPEC_TAU_MAX
+    times, values = column_values(rrd_chunks(out, "/torque_pct/joint2"), "Scalars:scalars")
+    np.testing.assert_allclose(np.array(times) / 1e9, stream.time, atol=1e-9)
+    np.testing.assert_allclose(np.array(values)[:, 0], pct[:, 1], rtol=1e-9, atol=1e-9)
+    info = static_values(rrd_chunks(out, "/info"), "TextDocument:text")
+    assert "at 1 kHz (SPEC 8): **executable**" in str(info)
+    with pytest.raises(ValueError, match="unknown task id 't0002'.*'t0001'"):
+        replay(exported["path"], task_id="t0002", save=tmp_path / "b.rrd")
+    assert not (tmp_path / "b.rrd").exists()
