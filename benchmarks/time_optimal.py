@@ -1,0 +1,201 @@
+"""Timing the same OMPL paths three ways: uniform scaling, plain TOPP-RA, time-optimal jerk-limited.
+
+    python benchmarks/time_optimal.py [--tasks 51] [--seed 7031] [--payloads 3 6 9] [--limit-scale 0.98]
+        [--samples 64] [--out reports/time_optimal.json]
+
+Tabletop tasks are sampled with `pipeline.task_sampler.sample_tasks`; each task's RRTConnect path
+(`pipeline.plan.plan_path`, OMPL seeded once) is timed at every payload by
+
+- `uniform`: the path (arc-length spline) along a rest-to-rest quintic time law in normalized time,
+  stretched uniformly to `core.retime.minimal_duration`;
+- `toppra`: `pipeline.timeparam.time_path` (TOPP-RA with the batched payload torque constraint);
+- `time-optimal`: `pipeline.refine.time_optimal.time_optimal_timing` (reachability, jerk limiting and
+  its own final SPEC 6 + SPEC 8 checks with backoff), the same call also on the path resampled to
+  `--samples` states (`time-optimal-64`, the diffusion planner's input size).
+
+Every result is checked by the project's validator (SPEC 6) and `check_executable` (SPEC 8, counted
+over the valid ones). Paths whose endpoints cannot hold the payload are left out (no timing can be
+valid). Prints a table (medians and p90 of duration over the rows each method timed validly, and of
+its cost in ms) and writes the numbers with the command, git commit and date to `--out` (atomic).
+Timings share the machine with other work: compare the methods within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from pipeline.core.dynamics import PayloadDynamics
+from pipeline.core.execution import check_executable
+from pipeline.core.retime import minimal_duration
+from pipeline.core.scene import arc_length_knots
+from pipeline.core.tasks import write_atomic
+from pipeline.core.validity import Validator
+from pipeline.plan import PlannerConfig, plan_path, seed_process
+from pipeline.planners.base import endpoint_payload_failure
+from pipeline.refine.time_optimal import time_optimal_timing
+from pipeline.task_sampler import sample_tasks
+from pipeline.timeparam import TimingConfig, time_path
+
+METHODS = ("uniform", "toppra", "time-optimal", "time-optimal-64")
+
+
+def quintic_profile(waypoints: np.ndarray, samples: int):
+    """The path through `waypoints` (arc-length spline) at `samples` uniform normalized times along the
+    rest-to-rest law s = 10 tau^3 - 15 tau^4 + 6 tau^5: q, dq, ddq (samples, 7) in normalized time."""
+    points, s_knots = arc_length_knots(waypoints)
+    spline = CubicSpline(s_knots, points)
+    tau = np.linspace(0.0, 1.0, samples)
+    s, sd, sdd = (10 * tau**3 - 15 * tau**4 + 6 * tau**5, 30 * tau**2 - 60 * tau**3 + 30 * tau**4,
+                  60 * tau - 180 * tau**2 + 120 * tau**3)
+    return spline(s), spline(s, 1) * sd[:, None], spline(s, 2) * (sd**2)[:, None] + spline(s, 1) * sdd[:, None]
+
+
+def _uniform(task, waypoints, dynamics, args):
+    q, dq, ddq = quintic_profile(waypoints, args.samples)
+    t0 = time.perf_counter()
+    duration = minimal_duration(q, dq, ddq, task.payload_kg, dynamics, args.limit_scale)
+    cost = time.perf_counter() - t0
+    if not np.isfinite(duration):
+        return None, cost
+    return (np.linspace(0.0, duration, args.samples), q, dq / duration, ddq / duration**2), cost
+
+
+def _toppra(task, waypoints, dynamics, args):
+    t0 = time.perf_counter()
+    traj = time_path(waypoints, task.payload_kg, dynamics, TimingConfig(samples=args.samples, limit_scale=args.limit_scale))
+    cost = time.perf_counter() - t0
+    return (None if traj is None else (traj.t, traj.q, traj.qd, traj.qdd)), cost
+
+
+def _time_optimal(task, waypoints, dynamics, args, validator):
+    t0 = time.perf_counter()
+    result = time_optimal_timing(task, waypoints, dynamics, samples=args.samples, limit_scale=args.limit_scale,
+                                 validator=validator)
+    cost = time.perf_counter() - t0
+    traj = result.trajectory
+    return (None if traj is None else (traj.t, traj.q, traj.qd, traj.qdd)), cost, result
+
+
+def _stats(values) -> dict:
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=float)
+    if len(v) == 0:
+        return {"n": 0, "median": None, "p90": None}
+    return {"n": int(len(v)), "median": float(np.median(v)), "p90": float(np.percentile(v, 90))}
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def run(args) -> dict:
+    seed_process(args.seed)
+    dynamics = PayloadDynamics()
+    validator = Validator(dynamics)
+    base = sample_tasks(args.tasks, seed=args.seed, payload_kg=0.0, prefix="to")
+    rows = []
+    for task0 in base:
+        path = plan_path(task0, PlannerConfig())
+        if path.waypoints is None:
+            continue
+        for payload in args.payloads:
+            task = task0.with_payload(payload)
+            if endpoint_payload_failure(task, dynamics):
+                continue
+            row = {"task_id": task.id, "payload_kg": payload, "waypoints": len(path.waypoints)}
+            line = quintic_profile(path.waypoints, args.samples)[0]  # the path at the planner's N states
+            timed = {"uniform": _uniform(task, path.waypoints, dynamics, args),
+                     "toppra": _toppra(task, path.waypoints, dynamics, args)}
+            for name, q_in in (("time-optimal", path.waypoints), ("time-optimal-64", line)):
+                traj, cost, result = _time_optimal(task, q_in, dynamics, args, validator)
+                timed[name] = (traj, cost)
+                row[f"{name}_attempts"] = result.attempts
+                row[f"{name}_failure"] = result.failure
+            for name in METHODS:
+                traj, cost = timed[name]
+                row[f"{name}_cost_ms"] = 1e3 * cost
+                if traj is None:
+                    row.update({f"{name}_duration_s": None, f"{name}_valid": False, f"{name}_executable": False})
+                    continue
+                verdict = validator.check(task, *traj)
+                execution = check_executable(task, *traj, dynamics)
+                row.update({f"{name}_duration_s": float(traj[0][-1]), f"{name}_valid": bool(verdict.valid),
+                            f"{name}_executable": bool(verdict.valid and execution.executable),
+                            f"{name}_reason": verdict.reason or execution.reason})
+            rows.append(row)
+    summary = {}
+    for name in METHODS:
+        valid = [r for r in rows if r[f"{name}_valid"]]
+        summary[name] = {
+            "timed": sum(r[f"{name}_duration_s"] is not None for r in rows),
+            "valid": len(valid),
+            "executable": sum(r[f"{name}_executable"] for r in valid),
+            "duration_s": _stats(r[f"{name}_duration_s"] for r in valid),
+            "cost_ms": _stats(r[f"{name}_cost_ms"] for r in rows),
+        }
+    both = [r for r in rows if r["uniform_valid"] and r["time-optimal_valid"]]
+    ratio = _stats(r["time-optimal_duration_s"] / r["uniform_duration_s"] for r in both)
+    both_t = [r for r in rows if r["toppra_valid"] and r["time-optimal_valid"]]
+    ratio_t = _stats(r["time-optimal_duration_s"] / r["toppra_duration_s"] for r in both_t)
+    return {"command": " ".join([Path(sys.argv[0]).as_posix()] + sys.argv[1:]), "git_commit": _git_commit(),
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "settings": {"tasks": args.tasks, "seed": args.seed, "payloads": args.payloads,
+                         "limit_scale": args.limit_scale, "samples": args.samples},
+            "paths": len(rows), "summary": summary,
+            "duration_ratio_time_optimal_to_uniform": ratio, "duration_ratio_time_optimal_to_toppra": ratio_t,
+            "rows": rows}
+
+
+def print_table(report: dict) -> None:
+    print(f"{report['paths']} paths ({report['settings']['tasks']} tasks x payloads {report['settings']['payloads']}), "
+          f"limit scale {report['settings']['limit_scale']}")
+    print(f"{'method':16s} {'timed':>5s} {'valid':>5s} {'exec':>5s} {'T med s':>8s} {'T p90 s':>8s} "
+          f"{'cost med ms':>11s} {'cost p90 ms':>11s}")
+    for name, s in report["summary"].items():
+        d, c = s["duration_s"], s["cost_ms"]
+        fmt = lambda x, p: "-" if x is None else f"{x:.{p}f}"  # noqa: E731
+        print(f"{name:16s} {s['timed']:5d} {s['valid']:5d} {s['executable']:5d} {fmt(d['median'], 3):>8s} "
+              f"{fmt(d['p90'], 3):>8s} {fmt(c['median'], 2):>11s} {fmt(c['p90'], 2):>11s}")
+    for key in ("duration_ratio_time_optimal_to_uniform", "duration_ratio_time_optimal_to_toppra"):
+        r = report[key]
+        if r["n"]:
+            print(f"{key}: median {r['median']:.3f}, p90 {r['p90']:.3f} over {r['n']} paths valid in both")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tasks", type=int, default=51)
+    ap.add_argument("--seed", type=int, default=7031)
+    ap.add_argument("--payloads", type=float, nargs="+", default=[3.0, 6.0, 9.0])
+    ap.add_argument("--limit-scale", type=float, default=0.98)
+    ap.add_argument("--samples", type=int, default=64)
+    ap.add_argument("--out", default="reports/time_optimal.json")
+    args = ap.parse_args(argv)
+    if args.tasks < 1:
+        ap.error(f"--tasks must be >= 1, got {args.tasks}")
+    if any(not np.isfinite(m) or m < 0 for m in args.payloads):
+        ap.error(f"--payloads must be finite and >= 0 kg, got {args.payloads}")
+    if not 0 < args.limit_scale <= 1:
+        ap.error(f"--limit-scale must be in (0, 1], got {args.limit_scale}")
+    if args.samples < 4:
+        ap.error(f"--samples must be >= 4, got {args.samples}")
+    report = run(args)
+    print_table(report)
+    write_atomic(args.out, (json.dumps(report, indent=1) + "\n").encode("utf-8"))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
