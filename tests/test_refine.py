@@ -1,4 +1,5 @@
-"""The refinement chain (`pipeline.refine.Refiner`) on paths of real tasks."""
+"""The refinement chain (`pipeline.refine.Refiner`) on paths of real tasks, and the `ompl-refine` method
+that sends OMPL's RRTConnect paths through it."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 
 from pipeline.core.robot import NDOF, Q_MAX, Q_MIN, TAU_MAX
+from pipeline.core.scene import Box
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator, first_collision
 from pipeline.planners.base import Trajectory
@@ -132,3 +134,44 @@ def test_bad_shapes_and_settings_give_a_clear_value_error(spec_tasks, refiner):
         RefineConfig(timing="fastest")
     with pytest.raises(ValueError, match="avoid_steps"):
         RefineConfig(avoid_steps=-1)
+
+
+# ---------------------------------------------------------------------------------------- ompl-refine
+SRDF_DEFAULT = np.array([0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398])
+WALL = Box(center=(0.32, 0.09, 0.25), half_extents=(0.03, 0.03, 0.25))  # blocks the direct yaw of the arm
+
+
+def _tabletop(task_id: str, payload_kg: float, obstacles=()) -> Task:
+    goal = SRDF_DEFAULT.copy()
+    goal[0] += 0.6
+    return Task(task_id, SRDF_DEFAULT.copy(), goal, payload_kg, [TABLE, *obstacles])
+
+
+def test_resampling_by_arc_length_stays_on_the_path():
+    from pipeline.planners.ompl_refine import resample_by_arc_length
+
+    corner = np.array([np.zeros(7), np.eye(7)[0], np.eye(7)[0] + np.eye(7)[1]])  # two unit legs at a right angle
+    q = resample_by_arc_length(corner, 64, "uniform")
+    assert q.shape == (64, 7) and np.array_equal(q[0], corner[0]) and np.array_equal(q[-1], corner[-1])
+    assert np.allclose(q[:, 0] + q[:, 1], np.linspace(0.0, 2.0, 64))  # equal steps of arc length along the legs
+    assert np.all((q[:, 0] == 1.0) | (q[:, 1] == 0.0))  # on one leg or the other
+    eased = resample_by_arc_length(corner, 64)  # min-jerk: short steps near both ends
+    steps = np.linalg.norm(np.diff(eased, axis=0), axis=1)
+    assert steps[0] < 0.01 * steps[31] and steps[-1] < 0.01 * steps[31]
+    assert resample_by_arc_length(np.zeros((3, 7)), 64) is None
+
+
+def test_ompl_refine_solves_a_tabletop_detour_and_refuses_an_unholdable_payload(validator):
+    from pipeline.planners import METHODS, make_planner
+    from pipeline.planners.base import run_task
+
+    assert "ompl-refine" in METHODS
+    planner = make_planner("ompl-refine", budget_s=10.0)
+    task = _tabletop("detour", 3.0, [WALL])
+    assert first_collision(task, straight(task)[0]) >= 0  # the straight motion is blocked
+    row = run_task(planner, task, validator)
+    assert row["success"], row["failure"]
+    assert row["method"] == "ompl-refine" and len(row["t"]) == 64 and row["info"]["attempts"] >= 1
+    heavy = planner.plan(_tabletop("heavy", 30.0), time.perf_counter() + 10.0)
+    assert heavy.trajectory is None and "static torque at start/goal" in heavy.failure and "30" in heavy.failure
+    assert heavy.info["attempts"] == 0

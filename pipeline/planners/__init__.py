@@ -1,6 +1,6 @@
 """Stage `plan`: every method behind one command, one SPEC section 5 row per task.
 
-    supernominal plan TASKS.json --method diffusion-ddim|diffusion-ddpm|plan-filter|toppra-torque|slsqp|kinodynamic-rrt
+    supernominal plan TASKS.json --method diffusion-ddim|diffusion-ddpm|plan-filter|toppra-torque|slsqp|kinodynamic-rrt|ompl-refine
                       [--encoding E] [--checkpoint PATH] [--budget S] [--payload KG] [--record DIR] --out OUT.parquet
 """
 
@@ -13,7 +13,7 @@ import pyarrow as pa
 
 from pipeline.planners.base import Planner, run_task
 
-METHODS = ("diffusion-ddim", "diffusion-ddpm", "plan-filter", "toppra-torque", "slsqp", "kinodynamic-rrt")
+METHODS = ("diffusion-ddim", "diffusion-ddpm", "plan-filter", "toppra-torque", "slsqp", "kinodynamic-rrt", "ompl-refine")
 
 
 def make_planner(method: str, *, encoding: str = "one-hot", checkpoint: str | None = None,
@@ -40,6 +40,10 @@ def make_planner(method: str, *, encoding: str = "one-hot", checkpoint: str | No
         from pipeline.planners.slsqp import SlsqpPlanner
 
         return SlsqpPlanner(time_budget_s=budget_s)
+    if method == "ompl-refine":
+        from pipeline.planners.ompl_refine import OmplRefine
+
+        return OmplRefine(time_budget_s=budget_s)
     if method == "kinodynamic-rrt":
         from pipeline.planners.kinodynamic import KinodynamicRrt
 
