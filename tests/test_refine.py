@@ -115,6 +115,27 @@ def test_sampled_derivatives_are_projected_and_kept_consistent(spec_tasks, refin
         assert validator.check(task, traj.t, traj.q, traj.qd, traj.qdd).valid
 
 
+def test_time_optimal_timing_hook_gives_valid_executable_and_shorter_trajectories(spec_tasks, validator):
+    """`RefineConfig.timing = "time-optimal"` times the refined path with
+    `pipeline.refine.time_optimal.time_optimal_trajectory`: valid (SPEC 6) and executable at 1 kHz
+    (SPEC 8), and shorter than the uniform scaling of the same path, which is one of the timings it
+    chooses among. A longer duration asked for stretches it, still valid."""
+    from pipeline.core.execution import check_executable
+
+    task = spec_tasks["h424242-0001"]
+    (uniform,) = Refiner(RefineConfig(), validator.dynamics).refine(task, straight(task))
+    optimal_refiner = Refiner(RefineConfig(timing="time-optimal"), validator.dynamics)
+    (optimal,) = optimal_refiner.refine(task, straight(task))
+    assert isinstance(uniform, Trajectory) and isinstance(optimal, Trajectory), (uniform, optimal)
+    assert validator.check(task, optimal.t, optimal.q, optimal.qd, optimal.qdd).valid
+    verdict = check_executable(task, optimal.t, optimal.q, optimal.qd, optimal.qdd, validator.dynamics)
+    assert verdict.executable, verdict.reason
+    assert optimal.t[-1] < uniform.t[-1], (optimal.t[-1], uniform.t[-1])
+    (slow,) = optimal_refiner.refine(task, straight(task), durations=[2.0 * uniform.t[-1]])
+    assert slow.t[-1] == pytest.approx(2.0 * uniform.t[-1])
+    assert validator.check(task, slow.t, slow.q, slow.qd, slow.qdd).valid
+
+
 def test_bad_shapes_and_settings_give_a_clear_value_error(spec_tasks, refiner):
     task = spec_tasks["h424242-0000"]
     line = straight(task)
