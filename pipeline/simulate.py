@@ -7,8 +7,15 @@ the motion: `qdd = ABA(q, qd, tau_cmd - tau_f(qd))`.  No motor dynamics, no roto
 joint elasticity, no sensor noise or delay: this is the most favourable plant the torque model
 allows, so a trajectory that cannot be tracked here cannot be tracked on the robot either.
 
-Reference.  Between trajectory samples the reference is a cubic Hermite spline on the sampled
-`(q, qd)` (default, `interpolation="cubic"`): it passes through every sample position and velocity,
+Reference.  By default (`interpolation="stream"`) the reference is the SPEC 8 reference command stream
+(`pipeline.core.execution.reference_stream`): the quintic Hermite on `(q, qd, qdd)` per interval at
+`min(k dt, t_end)`, the commands the robot receives, one per control period (the controller runs on the
+stream's own grid: `steps = ceil(t_end / dt)`, `dt` exact, the last command holding the goal).  Its
+saturation and tracking error are those of the stream that `supernominal export` writes.
+
+The other references are evaluated on a grid of `dt` adjusted down so that a whole number of steps ends
+exactly at the trajectory's final time.  `interpolation="cubic"` is a cubic Hermite spline on the
+sampled `(q, qd)`: it passes through every sample position and velocity,
 is C1, and its acceleration (the spline's own second derivative, linear inside each interval, so
 the reference is self-consistent) has mean `a_i = (qd_i+1 - qd_i)/dt` over interval i -- the
 acceleration SPEC 6.5/6.6 check at midpoints.  It deviates from `a_i` by at most
@@ -38,8 +45,8 @@ Controller (1 kHz, torque held constant over each control period, clipped at TAU
   rotor inertia) are unstable too.
 
 Integration.  Each control period is integrated with classical RK4 (default; friction re-evaluated at
-every stage) or semi-implicit Euler (`integrator="euler"`).  The step is `dt` adjusted down so that
-a whole number of steps ends exactly at the trajectory's final time.  Errors are measured at every
+every stage) or semi-implicit Euler (`integrator="euler"`).  The step is the control period (see
+Reference for its grid).  Errors are measured at every
 step; `hold_s > 0` keeps regulating to the final sample for that long after the trajectory ends
 (the final error is then the error at the end of the hold).
 
@@ -61,7 +68,7 @@ import pinocchio as pin
 from pipeline.core.robot import NDOF, TAU_MAX, friction_torque, load_panda
 
 CONTROLLERS = ("computed-torque", "pd-ff")
-INTERPOLATIONS = ("cubic", "quintic", "constant-acceleration")
+INTERPOLATIONS = ("stream", "cubic", "quintic", "constant-acceleration")
 DEFAULT_BANDWIDTH = 40.0  # rad/s, critically damped
 TORQUE_SLACK = 1e-3  # SPEC 6.3 relative torque slack
 
@@ -84,6 +91,7 @@ class TrackingResult:
     max_torque_ratio: np.ndarray  # (7,) max over time of unclipped |tau_cmd| / TAU_MAX
     diverged: bool  # the state became non-finite (simulation stopped there)
     wall_s: float
+    interpolation: str = "stream"  # the reference followed (module docstring)
     series: dict | None = field(default=None, repr=False)
 
     def summary(self) -> dict:
@@ -161,7 +169,8 @@ def interpolate_reference(t, q, qd, qdd, times, interpolation: str = "cubic"):
         tau = times[:, None] - t[i][:, None]
         return _hold_after(t, q, times, q[i] + tau * qd[i] + 0.5 * tau * tau * a, qd[i] + tau * a, a)
     else:
-        raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, not {interpolation!r}")
+        raise ValueError(f"interpolation must be one of {INTERPOLATIONS[1:]} here (\"stream\" is "
+                         f"simulate_tracking's own), not {interpolation!r}")
     deg = coef.shape[0] - 1
     p = np.zeros_like(coef[0])
     dp = np.zeros_like(coef[0])
@@ -180,6 +189,18 @@ def _hold_after(t, q, times, q_ref, qd_ref, qdd_ref):
         qd_ref[after] = 0.0
         qdd_ref[after] = 0.0
     return q_ref, qd_ref, qdd_ref
+
+
+def _stream_reference(t, q, qd, qdd, dt: float, hold_s: float):
+    """(q_ref, qd_ref, qdd_ref, dt) of the SPEC 8 reference stream at period dt, followed by the goal
+    at rest for `hold_s` (whole periods, rounded up)."""
+    from pipeline.core.execution import reference_stream
+
+    stream = reference_stream(t, q, qd, qdd, dt)
+    hold = max(0, int(math.ceil(float(hold_s) / dt - 1e-9)))
+    at_rest = np.zeros((hold, NDOF))
+    return (np.vstack([stream.q, np.repeat(stream.q[-1:], hold, axis=0)]), np.vstack([stream.qd, at_rest]),
+            np.vstack([stream.qdd, at_rest]), float(dt))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -211,7 +232,7 @@ def default_gains(controller: str, q_start: np.ndarray, payload_kg: float, bandw
 
 def simulate_tracking(t, q, qd, qdd, payload_kg: float, controller: str = "computed-torque", dt: float = 1e-3,
                       kp=None, kd=None, *, controller_payload_kg: float | None = None,
-                      interpolation: str = "cubic", integrator: str = "rk4", hold_s: float = 0.0,
+                      interpolation: str = "stream", integrator: str = "rk4", hold_s: float = 0.0,
                       return_series: bool = False) -> TrackingResult:
     """Track the trajectory (t, q, qd, qdd) in closed loop on the arm carrying `payload_kg` (module
     docstring: plant, reference, controllers, integration).  The plant starts at the first sample.
@@ -226,12 +247,17 @@ def simulate_tracking(t, q, qd, qdd, payload_kg: float, controller: str = "compu
     t = np.asarray(t, dtype=float)
     q, qd, qdd = (np.asarray(x, dtype=float) for x in (q, qd, qdd))
     t = t - t[0]
-    duration = float(t[-1]) + max(float(hold_s), 0.0)
-    steps = max(1, int(math.ceil(duration / dt - 1e-9)))
-    h = duration / steps
-    times = np.arange(steps + 1) * h
-    times[-1] = duration
-    q_ref, qd_ref, qdd_ref = interpolate_reference(t, q, qd, qdd, times, interpolation)
+    if interpolation == "stream":
+        q_ref, qd_ref, qdd_ref, h = _stream_reference(t, q, qd, qdd, dt, hold_s)
+        steps = len(q_ref) - 1
+        times = np.arange(steps + 1) * h
+    else:
+        duration = float(t[-1]) + max(float(hold_s), 0.0)
+        steps = max(1, int(math.ceil(duration / dt - 1e-9)))
+        h = duration / steps
+        times = np.arange(steps + 1) * h
+        times[-1] = duration
+        q_ref, qd_ref, qdd_ref = interpolate_reference(t, q, qd, qdd, times, interpolation)
     # the acceleration fed forward over control period k: the reference's mean acceleration over
     # it (its velocity change / h), not its value at t_k, so the torque held over the period does
     # not lag a reference whose acceleration ramps (the cubic spline's does, by up to ~1e3 rad/s^3)
@@ -324,7 +350,7 @@ def simulate_tracking(t, q, qd, qdd, payload_kg: float, controller: str = "compu
             saturated_fraction=float(np.mean(sat_steps)) if len(sat_steps) else 0.0,
             saturated_beyond_slack=bool(np.any(ratio > 1.0 + TORQUE_SLACK)),
             max_torque_ratio=np.max(ratio, axis=0) if len(ratio) else np.zeros(NDOF),
-            diverged=diverged, wall_s=time.perf_counter() - wall0, series=series,
+            diverged=diverged, wall_s=time.perf_counter() - wall0, interpolation=interpolation, series=series,
         )
 
 
@@ -398,7 +424,7 @@ def track_table(parquet_path, controller: str = "computed-torque", worst: int = 
     return {
         "table": str(parquet_path),
         "controller": controller,
-        "settings": {"dt": sim_kw.get("dt", 1e-3), "interpolation": sim_kw.get("interpolation", "cubic"),
+        "settings": {"dt": sim_kw.get("dt", 1e-3), "interpolation": sim_kw.get("interpolation", "stream"),
                      "integrator": sim_kw.get("integrator", "rk4"), "kp": _jsonable(sim_kw.get("kp")),
                      "kd": _jsonable(sim_kw.get("kd")), "hold_s": sim_kw.get("hold_s", 0.0),
                      "controller_payload_kg": sim_kw.get("controller_payload_kg")},

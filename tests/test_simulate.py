@@ -17,6 +17,7 @@ from pipeline.core.robot import Q_MAX, Q_MIN, QD_MAX, QDD_MAX, TAU_MAX, friction
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator
 from pipeline.shards import TRAJECTORY_FIELDS, rows_to_table, write_table_atomic
+from pipeline.core.execution import check_executable, reference_stream
 from pipeline.simulate import interpolate_reference, plant_model, simulate_tracking, track_table
 
 Q0 = np.array([0, -0.785398, 0, -2.35619, 0, 1.5707, 0.785398])  # SRDF "default"
@@ -105,6 +106,63 @@ def test_hermite_reference_reproduces_polynomials(interpolation, degree):
     ref = interpolate_reference(t, poly(t, 0), poly(t, 1), poly(t, 2), ts, interpolation)
     for d in range(3):
         np.testing.assert_allclose(ref[d], poly(ts, d), atol=1e-9)
+
+
+def test_default_reference_is_the_spec8_stream():
+    """The controller follows the 1 kHz reference stream, one command per period, on its own grid
+    (1235 periods for 1.2345 s, the last command holding the goal); on a minimum-jerk motion the stream
+    is the motion itself."""
+    duration = 1.2345
+    t, q, qd, qdd = min_jerk(duration, n=40)
+    res = simulate_tracking(t, q, qd, qdd, 3.0, return_series=True)
+    stream = reference_stream(t, q, qd, qdd)
+    assert res.interpolation == "stream" and res.dt == 1e-3 and res.steps == len(stream) - 1 == 1235
+    for got, want in (("q_ref", stream.q), ("qd_ref", stream.qd), ("qdd_ref", stream.qdd)):
+        np.testing.assert_array_equal(res.series[got], want)
+    s = np.arange(1235) * 1e-3 / duration  # commands at 0, 1, ..., 1234 ms, then the goal at 1.2345 s
+    np.testing.assert_allclose(res.series["q_ref"][:-1], Q0 + np.outer(_min_jerk_s(s), DELTA), atol=1e-12)
+    np.testing.assert_allclose(res.series["q_ref"][-1], q[-1], atol=1e-12)
+    assert res.max_joint_error_rad < 1e-3 and not res.saturated
+    held = simulate_tracking(t, q, qd, qdd, 3.0, hold_s=0.1, return_series=True)
+    assert held.steps == 1235 + 100
+    np.testing.assert_array_equal(held.series["q_ref"][-100:], np.repeat(stream.q[-1:], 100, axis=0))
+    assert not np.any(held.series["qd_ref"][-100:])
+
+
+def _min_jerk_s(s):
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+def _wrist_bend(duration: float = 3.0, n: int = 4):
+    """Joint 4 bends by 0.6 rad and back (A sin^4), sampled at n points only, exact derivatives."""
+    s = np.linspace(0.0, 1.0, n)
+    w = np.pi / duration
+    sn, cs = np.sin(np.pi * s), np.cos(np.pi * s)
+    q = np.tile(Q0, (n, 1))
+    qd, qdd = np.zeros_like(q), np.zeros_like(q)
+    q[:, 3] += 0.6 * sn**4
+    qd[:, 3] = 0.6 * w * 4 * sn**3 * cs
+    qdd[:, 3] = 0.6 * w * w * (12 * sn**2 * cs**2 - 4 * sn**4)
+    return s * duration, q, qd, qdd
+
+
+def test_stream_tracking_shows_what_spec8_reports(dynamics, validator):
+    """At its SPEC 6 label the coarse wrist bend is valid, but its stream needs 13% more wrist torque
+    between samples than the limit (SPEC 8): following it, the controller saturates and loses the
+    path. At 80% of the label the stream is executable, and the torque the controller commands peaks
+    at SPEC 8's worst torque ratio."""
+    traj = _wrist_bend()
+    label = trajectory_max_payload(dynamics, *traj)
+    assert validator.check(Task("sim", traj[1][0], traj[1][-1], label, []), *traj).valid
+    at_label = check_executable(label, *traj, dynamics=dynamics)
+    assert not at_label.executable and at_label.ratios["torque"] > 1.1
+    res = simulate_tracking(*traj, label)
+    assert res.saturated_beyond_slack and res.max_joint_error_rad > 0.05
+    lighter = check_executable(0.8 * label, *traj, dynamics=dynamics)
+    assert lighter.executable
+    res = simulate_tracking(*traj, 0.8 * label)
+    assert not res.saturated and res.max_joint_error_rad < 1e-3
+    assert np.max(res.max_torque_ratio) == pytest.approx(lighter.ratios["torque"], rel=1e-4)
 
 
 def test_constant_acceleration_reference_hits_samples():
