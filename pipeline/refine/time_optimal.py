@@ -8,7 +8,8 @@ length s in [0, 1]. Along it, with u = sddot and x = sdot^2,
 (a, b, c from one batched RNEA on the model carrying the payload). Every velocity, acceleration and
 torque limit is then an interval on u that moves linearly with x, at each of `gridpoints` points
 uniform in s. A backward pass gives the largest controllable x at each point (closed form per point:
-the most the path can brake from there), a forward pass accelerates as hard as the constraints at
+the most the path can brake from there, and the least speed from which it still reaches the next
+point, where rest itself breaks a torque limit), a forward pass accelerates as hard as the constraints at
 both ends of each step allow (the time-optimal bang-bang profile, as in TOPP-RA's reachability
 analysis). Friction is velocity-dependent: it is bounded at each point by its value at the speed the
 velocity limits allow there (between 0 and that value, by its monotonicity).
@@ -131,7 +132,8 @@ def path_coefficients(q: np.ndarray, payload_kg: float, dynamics: PayloadDynamic
 def _friction_speed_cap(coef: PathCoefficients, tau_lim: np.ndarray, share: float) -> np.ndarray:
     """Largest sdot (M,) at which friction takes at most `share` of the torque room |tau_lim| - |c| that
     rest leaves at each gridpoint (inverting the monotone friction sigmoid per joint; inf where it
-    never does), so that friction bounded at that speed cannot eat the room rest needs."""
+    never does), so that friction bounded at that speed cannot eat the room rest needs; no cap where
+    rest leaves no room (the arm passes there only moving)."""
     room = share * np.maximum(tau_lim - np.abs(coef.c), 0.0)
     f_rest = FRICTION_PHI1 / (1.0 + np.exp(-FRICTION_PHI2 * FRICTION_PHI3))  # the sigmoid's offset at qd = 0
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -140,15 +142,17 @@ def _friction_speed_cap(coef: PathCoefficients, tau_lim: np.ndarray, share: floa
         v_pos = np.where(hi < 1.0, np.log(hi / (1.0 - hi)) / FRICTION_PHI2 - FRICTION_PHI3, np.inf)
         v_neg = np.where(lo > 0.0, np.log(lo / (1.0 - lo)) / FRICTION_PHI2 - FRICTION_PHI3, -np.inf)
         cap = np.where(coef.dq > 0, v_pos / coef.dq, np.where(coef.dq < 0, v_neg / coef.dq, np.inf))
-    return np.min(np.maximum(cap, 0.0), axis=1)
+    cap = np.where(room > 0.0, np.maximum(cap, 0.0), np.inf)  # no room at rest: only motion passes there
+    return np.min(cap, axis=1)
 
 
 def _acceleration_bounds(coef: PathCoefficients, limit_scale: float, friction_share: float):
     """The constraints as u in [max_r (lo_r + d_r x), min_r (hi_r + d_r x)] per gridpoint (M, 2*7 rows
     each), and the velocity limit x <= x_velocity (M,), which also holds the rows whose u-coefficient
     vanishes and the friction speed cap; None when rest at either end breaks a torque limit."""
-    tau_lim = limit_scale * TAU_MAX
-    if np.any(np.abs(coef.c[[0, -1]]) > tau_lim):
+    # the scale is a margin for motion: where rest alone needs more, the limit itself applies
+    tau_lim = np.where(np.abs(coef.c) > limit_scale * TAU_MAX, TAU_MAX, limit_scale * TAU_MAX)
+    if np.any(np.abs(coef.c[[0, -1]]) > TAU_MAX):
         return None  # the ends are at rest; inside, motion itself may carry the arm through
     speed_sq = np.min((limit_scale * QD_MAX) ** 2 / np.maximum(coef.dq**2, 1e-300), axis=1)
     speed_sq = np.minimum(speed_sq, _friction_speed_cap(coef, tau_lim, friction_share) ** 2)
@@ -174,37 +178,51 @@ def _acceleration_bounds(coef: PathCoefficients, limit_scale: float, friction_sh
     return u_lo, d, u_hi, d, x_velocity
 
 
-def _maximum_velocity_curve(u_lo, d_lo, u_hi, d_hi, x_velocity) -> np.ndarray:
-    """Largest x at each gridpoint with some admissible u: every lower bound below every upper bound,
-    (d_lo_l - d_hi_h) x <= u_hi_h - u_lo_l for all row pairs (l, h)."""
+def _velocity_interval(u_lo, d_lo, u_hi, d_hi, x_velocity) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest and largest x (M,) at each gridpoint with some admissible u: every lower bound on u
+    below every upper bound, (d_lo_l - d_hi_h) x <= u_hi_h - u_lo_l for all row pairs (l, h). The
+    smallest is above 0 where rest itself breaks a limit (the arm can only pass there moving); an
+    empty interval (smallest above largest) where no speed is admissible."""
     gap = u_hi[:, None, :] - u_lo[:, :, None]  # (M, l, h)
-    slope = d_lo[:, :, None] - d_hi[:, None, :]
+    slope = (d_lo[:, :, None] - d_hi[:, None, :]).reshape(len(gap), -1)
+    gap = gap.reshape(len(slope), -1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        bound = np.where(slope > 0, gap / slope, np.inf)
-    return np.minimum(x_velocity, np.maximum(bound.reshape(len(gap), -1).min(axis=1), 0.0))
+        ratio = gap / slope
+        upper = np.where(slope > 0, ratio, np.where((slope == 0) & (gap < 0), -1.0, np.inf)).min(axis=1)
+        lower = np.where(slope < 0, ratio, -np.inf).max(axis=1)
+    return np.maximum(lower, 0.0), np.minimum(x_velocity, upper)
 
 
-def _reachable_profile(ds: float, u_lo, d_lo, u_hi, d_hi, x_max) -> np.ndarray | None:
-    """sdot^2 at each gridpoint of the time-optimal rest-to-rest profile (collocation at both ends of
-    each step), or None when no profile reaches the end. Each step of either pass is one closed-form
-    minimum over the constraint rows, precomputed as an affine function of the known x."""
-    m, two_ds = len(x_max), 2.0 * ds
-    # backward: the largest x_i from which the strongest braking at i still reaches x_i+1 <= K_i+1:
-    # x_i (1 + 2 ds d_lo) <= K_i+1 - 2 ds u_lo for every row whose factor is positive
-    den = 1.0 + two_ds * d_lo
-    ok = den > 1e-12
-    inv = np.where(ok, 1.0 / np.where(ok, den, 1.0), 0.0)
-    brake_slope = inv.tolist()
-    brake_offset = np.where(ok, -two_ds * u_lo * inv, _HUGE).tolist()
-    x_cap = x_max.tolist()
-    controllable = [0.0] * m
-    nxt = 0.0
+def _reachable_profile(ds: float, u_lo, d_lo, u_hi, d_hi, x_velocity) -> np.ndarray | None:
+    """sdot^2 at each gridpoint of the time-optimal rest-to-rest profile, or None when no profile
+    reaches the end. The backward pass computes each gridpoint's controllable interval [lo_i, hi_i]
+    (the x from which some admissible u reaches the next one), closed form per step since every
+    constraint row r bounds u by an affine function of x with the same slope d_r on both sides:
+    x (1 + 2 ds d_r) against hi_i+1 - 2 ds u_lo_r and lo_i+1 - 2 ds u_hi_r. The forward pass then
+    accelerates as hard as the rows at i (with x_i) and at i+1 (with x_i+1 = x_i + 2 ds u) allow."""
+    m, two_ds = len(x_velocity), 2.0 * ds
+    x_lo, x_hi = _velocity_interval(u_lo, d_lo, u_hi, d_hi, x_velocity)
+    f = 1.0 + two_ds * d_lo
+    pos, neg = f > 1e-12, f < -1e-12
+    inv = 1.0 / np.where(pos | neg, f, 1.0)
+    brake = -two_ds * u_lo * inv  # the strongest braking row r, divided by its factor
+    push = -two_ds * u_hi * inv  # the strongest acceleration row r, divided by its factor
+    # upper bounds on x_i: (hi' - 2ds u_lo) / f for f > 0, (lo' - 2ds u_hi) / f for f < 0; lower bounds swapped
+    up_hi, up_lo = np.where(pos, inv, 0.0).tolist(), np.where(neg, inv, 0.0).tolist()
+    up_b = np.where(pos, brake, np.where(neg, push, _HUGE)).tolist()
+    dn_b = np.where(pos, push, np.where(neg, brake, -_HUGE)).tolist()
+    lo_cap, hi_cap = x_lo.tolist(), x_hi.tolist()
+    lo, hi = [0.0] * m, [0.0] * m
+    lo_next = hi_next = 0.0
     for i in range(m - 2, -1, -1):
-        nxt = min(x_cap[i], min([nxt * a + b for a, b in zip(brake_slope[i], brake_offset[i])]))
-        if nxt < 0.0:
+        a1, a2 = up_hi[i], up_lo[i]
+        top = min(hi_cap[i], min([hi_next * p + lo_next * q + b for p, q, b in zip(a1, a2, up_b[i])]))
+        bottom = max(lo_cap[i], max([lo_next * p + hi_next * q + b for p, q, b in zip(a1, a2, dn_b[i])]))
+        if top < bottom or top < 0.0:
             return None
-        controllable[i] = nxt
-    # forward: accelerate as hard as the rows at i (with x_i) and at i+1 (with x_i+1 = x_i + 2 ds u) allow
+        lo[i], hi[i] = lo_next, hi_next = bottom, top
+    if lo[0] > 0.0:
+        return None  # the start is at rest
     den = 1.0 - two_ds * d_hi
     ok = den > 1e-12
     inv = np.where(ok, 1.0 / np.where(ok, den, 1.0), 0.0)
@@ -214,9 +232,7 @@ def _reachable_profile(ds: float, u_lo, d_lo, u_hi, d_hi, x_max) -> np.ndarray |
     xi = 0.0
     for i in range(m - 1):
         u = min([xi * a + b for a, b in zip(slope[i], offset[i])])
-        xi = min(controllable[i + 1], xi + two_ds * u)
-        if xi < 0.0:
-            return None
+        xi = max(lo[i + 1], min(hi[i + 1], xi + two_ds * u))
         x[i + 1] = xi
     x[-1] = 0.0
     return np.array(x)
@@ -319,7 +335,7 @@ def time_optimal_timing(task: Task, q, dynamics: PayloadDynamics, *, samples: in
         bounds = _acceleration_bounds(coef, scale, config.friction_share)
         if bounds is None:
             return TimeOptimalResult(None, "static torque above the limits along the path", scale, attempt)
-        x = _reachable_profile(ds, *bounds[:4], _maximum_velocity_curve(*bounds))
+        x = _reachable_profile(ds, *bounds)
         profile = None if x is None else _path_parameter(ds, x)
         if profile is None:
             return TimeOptimalResult(None, "no rest-to-rest profile within the limits", scale, attempt)
