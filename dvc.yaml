@@ -1,44 +1,97 @@
+# Every stage names its folders in its command, the params keys that change its output (not workers,
+# executor or ray_address: they only decide where it runs) and, as deps, every project module its
+# command imports (tests/test_dvc_stages.py walks the imports and fails on a module no dep covers).
+# The paper profile is a set of -S overrides of params.yaml: profiles/paper.sh.
 stages:
   tasks:
-    cmd: supernominal stage tasks
+    cmd: supernominal stage tasks --params params.yaml --tasks data/tasks
     deps:
+      - pipeline/cli.py
+      - pipeline/params.py
+      - pipeline/data
       - pipeline/task_sampler.py
-      - pipeline/core
-    params:
-      - data
-    outs:
-      - data/tasks
-  plan:
-    cmd: supernominal stage plan
-    deps:
-      - data/tasks
       - pipeline/plan.py
-      - pipeline/core
-    params:
-      - data
-    outs:
-      - data/paths
-  time:
-    cmd: supernominal stage time
-    deps:
-      - data/tasks
-      - data/paths
       - pipeline/timeparam.py
-      - pipeline/core
-    params:
-      - data
-    outs:
-      - data/timed
-  label:
-    cmd: supernominal stage label
-    deps:
-      - data/tasks
-      - data/timed
-      - pipeline/datagen.py
       - pipeline/shards.py
       - pipeline/core
     params:
-      - data
+      - data.seed
+      - data.n_tasks
+      - data.shard_size
+      - data.families
+    outs:
+      - data/tasks
+  plan:
+    cmd: supernominal stage plan --params params.yaml --tasks data/tasks --paths data/paths
+    deps:
+      - data/tasks
+      - pipeline/cli.py
+      - pipeline/params.py
+      - pipeline/data
+      - pipeline/task_sampler.py
+      - pipeline/plan.py
+      - pipeline/timeparam.py
+      - pipeline/shards.py
+      - pipeline/core
+    params:
+      - data.seed
+      - data.n_tasks
+      - data.shard_size
+      - data.clearance_m
+      - data.max_iterations
+      - data.simplify_iterations
+    outs:
+      - data/paths
+  time:
+    cmd: supernominal stage time --params params.yaml --tasks data/tasks --paths data/paths --timed data/timed
+    deps:
+      - data/tasks
+      - data/paths
+      - pipeline/cli.py
+      - pipeline/params.py
+      - pipeline/data
+      - pipeline/task_sampler.py
+      - pipeline/plan.py
+      - pipeline/timeparam.py
+      - pipeline/shards.py
+      - pipeline/core
+    params:
+      - data.seed
+      - data.n_tasks
+      - data.shard_size
+      - data.samples
+      - data.limit_scale_min
+      - data.limit_scale_max
+      - data.gridpoints
+    outs:
+      - data/timed
+  label:
+    cmd: >-
+      supernominal stage label --params params.yaml --tasks data/tasks --timed data/timed
+      --dataset datasets/panda-tabletop --report reports/data
+    deps:
+      - data/tasks
+      - data/timed
+      - pipeline/cli.py
+      - pipeline/params.py
+      - pipeline/data
+      - pipeline/task_sampler.py
+      - pipeline/plan.py
+      - pipeline/timeparam.py
+      - pipeline/shards.py
+      - pipeline/core
+    params:  # every key a shard record carries (DataParams.shard_job)
+      - data.seed
+      - data.n_tasks
+      - data.shard_size
+      - data.samples
+      - data.limit_scale_min
+      - data.limit_scale_max
+      - data.clearance_m
+      - data.max_iterations
+      - data.simplify_iterations
+      - data.gridpoints
+      - data.families
     outs:
       - datasets/panda-tabletop
     metrics:
@@ -50,14 +103,19 @@ stages:
   train:
     matrix:
       encoding: [numeric, one-hot, less-than, supported-range]
-    cmd: supernominal train --encoding ${item.encoding} --data datasets/panda-tabletop --out models/repro/${item.encoding}.pt --loss-csv reports/train/${item.encoding}.csv
+    cmd: >-
+      supernominal train --params params.yaml --section train --encoding ${item.encoding}
+      --data datasets/panda-tabletop --out models/repro/${item.encoding}.pt
+      --loss-csv reports/train/${item.encoding}.csv
     deps:
       - datasets/panda-tabletop
       - pipeline/train.py
-      - pipeline/diffusion/model.py
-      - pipeline/diffusion/data.py
-      - pipeline/diffusion/encodings.py
-      - pipeline/diffusion/checkpoint.py
+      - pipeline/params.py
+      - pipeline/diffusion
+      - pipeline/data
+      - pipeline/task_sampler.py
+      - pipeline/shards.py
+      - pipeline/core
     params:
       - train
     outs:
@@ -65,7 +123,7 @@ stages:
       - reports/train/${item.encoding}.csv:
           cache: false
   evaluate:
-    cmd: supernominal evaluate
+    cmd: supernominal evaluate --params params.yaml --section evaluate
     deps:
       - models/repro/numeric.pt
       - models/repro/one-hot.pt
@@ -73,9 +131,19 @@ stages:
       - models/repro/supported-range.pt
       - datasets/panda-tabletop
       - pipeline/evaluate.py
+      - pipeline/mbm.py
+      - pipeline/metrics.py
       - pipeline/report.py
+      - pipeline/record.py
+      - pipeline/params.py
       - pipeline/planners
-      - pipeline/diffusion/sampling.py
+      - pipeline/refine
+      - pipeline/diffusion
+      - pipeline/plan.py
+      - pipeline/timeparam.py
+      - pipeline/task_sampler.py
+      - pipeline/shards.py
+      - pipeline/data
       - pipeline/core
     params:
       - evaluate
