@@ -2,7 +2,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv repro test bench models eval-full clean
+.PHONY: venv repro repro-paper test bench models eval-full clean
 
 venv: $(STAMP)
 
@@ -16,6 +16,10 @@ $(STAMP): pyproject.toml
 
 repro: $(STAMP)
 	. $(VENV)/bin/activate && dvc repro
+
+# The paper profile: the same pipeline with profiles/paper.sh's overrides, as one DVC experiment (hours)
+repro-paper: $(STAMP)
+	. $(VENV)/bin/activate && sh profiles/paper.sh
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests

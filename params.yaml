@@ -1,5 +1,5 @@
 # Default profile: finishes the data stages in a few minutes on 2 cores (about 2,000 trajectories).
-# The paper profile (25,000 trajectories) is profiles/paper.yaml; see README.
+# The paper profile (25,000 trajectories) is profiles/paper.sh: `dvc exp run -S` overrides of this file.
 data:
   seed: 0
   n_tasks: 2000          # tasks attempted; each gives at most one trajectory
