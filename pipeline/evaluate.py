@@ -8,7 +8,6 @@ per process) and returns SPEC section 5 rows; one Parquet table per method is wr
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -124,8 +123,7 @@ def _read_rows(path: Path) -> list[dict]:
 def _run_jobs(jobs, workers: int, desc: str, cache_dir: Path, resume: bool) -> list[tuple[str, float, list[dict]]]:
     """Run the jobs; each job's rows are also written to cache_dir/<method>.parquet. With `resume`,
     a job whose table already holds every requested payload is read back instead of re-run."""
-    from tqdm import tqdm
-
+    from pipeline.data.executor import ExecutorConfig, map_jobs
     from pipeline.planners import rows_table
     from pipeline.shards import write_table_atomic
 
@@ -143,14 +141,16 @@ def _run_jobs(jobs, workers: int, desc: str, cache_dir: Path, resume: bool) -> l
         todo.append(job)
     if not todo:
         return out
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(min(workers, len(todo)), maxtasksperchild=1) as pool, tqdm(total=len(todo), desc=desc, unit="method") as bar:
-        for res in pool.imap_unordered(_job, todo):
-            write_table_atomic(_job_table(cache_dir, res[0][0]), rows_table([r for _, _, rows in res for r in rows]))
-            out.extend(res)
-            bar.update()
-            bar.set_postfix(last=res[0][0], success=" ".join(f"{m:g}kg:{sum(r['success'] for r in rows)}/{len(rows)}"
-                                                              for _, m, rows in res))
+
+    def keep(res):
+        write_table_atomic(_job_table(cache_dir, res[0][0]), rows_table([r for _, _, rows in res for r in rows]))
+        out.extend(res)
+
+    # one fresh process per job (OMPL is seeded once per process), as the data stages run theirs
+    map_jobs(_job, [(job,) for job in todo], ExecutorConfig(kind="local", workers=workers), on_result=keep,
+             desc=desc, unit="method",
+             postfix=lambda res: {"last": res[0][0], "success": " ".join(
+                 f"{m:g}kg:{sum(r['success'] for r in rows)}/{len(rows)}" for _, m, rows in res)})
     return out
 
 
