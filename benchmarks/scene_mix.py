@@ -26,6 +26,7 @@ import tempfile
 import time
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -72,9 +73,12 @@ def shard_outcomes(raw: dict, shard: int) -> list[dict]:
 
     p = DataParams.from_dict(raw)
     mix = parse_family_mix(p.families)
-    t0 = time.perf_counter()
-    tasks = tasks_for_shard(p, shard)
-    sample_s = time.perf_counter() - t0
+    one = replace(p, shard_size=1)  # a task's tasks are a pure function of (seed, index): the same task, timed alone
+    tasks, sample_s = [], {}
+    for k in p.shard_tasks(shard):
+        t0 = time.perf_counter()
+        tasks += tasks_for_shard(one, k)
+        sample_s[k] = time.perf_counter() - t0
     paths = plan_shard(p, shard, tasks)
     timed = time_shard(p, shard, tasks, paths)
     sampled = {t.id for t in tasks}
@@ -82,7 +86,7 @@ def shard_outcomes(raw: dict, shard: int) -> list[dict]:
     for k in p.shard_tasks(shard):
         tid = f"d{p.seed}-{k:06d}"
         row = {"task": tid, "family": choose_family(mix, np.random.default_rng([p.seed, 1, k])),
-               "sample_s": sample_s / max(1, len(p.shard_tasks(shard)))}
+               "sample_s": sample_s[k]}
         if tid not in sampled:
             out.append(row | {"outcome": "sample", "reason": "no task within max_tries"})
             continue
