@@ -83,22 +83,37 @@ def command_count(t_end: float, dt: float = COMMAND_DT) -> int:
     return int(math.ceil(t_end / dt)) + 1
 
 
+def _derivative_maps() -> np.ndarray:
+    """(3, 6, 6): row p of map d gives the coefficient of u^p in the d-th derivative of sum_c c_c u^c."""
+    maps = np.zeros((3, 6, 6))
+    for d in range(3):
+        for p in range(6 - d):
+            maps[d, p, p + d] = math.perm(p + d, d)
+    return maps
+
+
+_DERIVATIVE_MAPS = _derivative_maps()
+
+
 def reference_stream(t, q, qd, qdd, dt: float = COMMAND_DT) -> CommandStream:
     """The SPEC 8 reference stream of a trajectory (t (N,), q/qd/qdd (N, 7), t[0] = 0 and increasing):
     the quintic Hermite interpolant evaluated at tau_k = min(k dt, t[-1]), k = 0 .. ceil(t[-1] / dt),
-    positions, velocities and accelerations all from the polynomials themselves."""
+    positions, velocities and accelerations all from the polynomials themselves (one Horner pass over
+    the three, with the coefficients of each interval gathered per command)."""
     t = np.asarray(t, dtype=float)
     q, qd, qdd = (np.asarray(x, dtype=float) for x in (q, qd, qdd))
     t_end = float(t[-1])
     tau = np.minimum(np.arange(command_count(t_end, dt)) * dt, t_end)
-    coef = _hermite_coefficients(t, q, qd, qdd)
+    coef = _hermite_coefficients(t, q, qd, qdd)  # (6, N-1, 7)
+    per_interval = np.einsum("dpc,cnj->npdj", _DERIVATIVE_MAPS, coef).reshape(len(t) - 1, 6, 3 * NDOF)
     idx = np.clip(np.searchsorted(t, tau, side="right") - 1, 0, len(t) - 2)
-    c = coef[:, idx]  # (6, K, 7)
+    c = np.take(per_interval, idx, axis=0)  # (K, 6, 21): u^p coefficients of q, qd, qdd per command
     u = (tau - t[idx])[:, None]
-    pos = ((((c[5] * u + c[4]) * u + c[3]) * u + c[2]) * u + c[1]) * u + c[0]
-    vel = (((5.0 * c[5] * u + 4.0 * c[4]) * u + 3.0 * c[3]) * u + 2.0 * c[2]) * u + c[1]
-    acc = ((20.0 * c[5] * u + 12.0 * c[4]) * u + 6.0 * c[3]) * u + 2.0 * c[2]
-    return CommandStream(tau, pos, vel, acc)
+    out = c[:, 5]
+    for p in range(4, -1, -1):
+        out = out * u + c[:, p]
+    out = out.reshape(len(tau), 3, NDOF)
+    return CommandStream(tau, out[:, 0], out[:, 1], out[:, 2])
 
 
 def finite_differences(q_c: np.ndarray, dt: float = COMMAND_DT) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
