@@ -45,6 +45,7 @@ from pipeline.planners.base import Trajectory
 
 COLLISION_CONDITION = 7  # SPEC 6.7: no time scaling of the same path can change it
 _HUGE = 1e30
+MAX_EROSION_RADIUS = 24  # gridpoints
 
 
 @dataclass(frozen=True)
@@ -52,20 +53,24 @@ class TimeOptimalConfig:
     """Knobs of `time_optimal_trajectory`.
 
     gridpoints: points of the reachability grid, uniform in arc length along the path.
+    fine_points: points inside each step where velocity and acceleration limits also bound the speed.
     smoothing_widths: widths of the two box filters on s(t), in output sample intervals.
     jerk_fraction: the first filter is at least wide enough that the path acceleration's rate of
         change keeps joint jerk below this fraction of libfranka's limits (its term q'(s) s''').
     friction_share: friction is bounded at each gridpoint at a speed where it takes at most this share
         of the torque room that rest leaves there.
+    erode: lower the speed bound near its dips by the reach of the smoothing window (fewer backoffs).
     backoff: largest factor on the limit scale after a trajectory fails a limit check; smaller when
         the worst ratio to a limit (less `backoff_margin`) asks for it.
     attempts: timings tried (the first at `limit_scale`, then backed off) before giving up.
     """
 
     gridpoints: int = 100
+    fine_points: int = 3
     smoothing_widths: tuple[float, float] = (1.0, 1.0)
     jerk_fraction: float = 0.5
     friction_share: float = 0.5
+    erode: bool = False
     backoff: float = 0.97
     backoff_margin: float = 0.01
     attempts: int = 4
@@ -100,7 +105,9 @@ class TimeOptimalResult:
 @dataclass
 class PathCoefficients:
     """The spline path and, on the grid s (M,), q'(s), q''(s) (M, 7) and the torque coefficients
-    a, b, c (M, 7) of tau = a u + b x + c (rigid body, at the payload; friction apart)."""
+    a, b, c (M, 7) of tau = a u + b x + c (rigid body, at the payload; friction apart); q', q'' also
+    at `fine_dq`, `fine_ddq` (M-1, F, 7): F points inside each step, where the path's curvature may
+    peak between gridpoints."""
 
     spline: CubicSpline
     s: np.ndarray
@@ -109,10 +116,12 @@ class PathCoefficients:
     a: np.ndarray
     b: np.ndarray
     c: np.ndarray
+    fine_dq: np.ndarray
+    fine_ddq: np.ndarray
 
 
 def path_coefficients(q: np.ndarray, payload_kg: float, dynamics: PayloadDynamics,
-                      gridpoints: int) -> PathCoefficients | None:
+                      gridpoints: int, fine: int = 0) -> PathCoefficients | None:
     """Spline through q (N, 7) by normalized arc length and its coefficients on a uniform grid (one
     batched RNEA of 3 x gridpoints states); None when the path has fewer than two distinct points."""
     knots = arc_length_knots(q)
@@ -126,7 +135,30 @@ def path_coefficients(q: np.ndarray, payload_kg: float, dynamics: PayloadDynamic
     tau = dynamics.rigid_body_torque(np.vstack([p, p, p]), np.vstack([zero, zero, dq]),
                                      np.vstack([zero, dq, ddq]), payload_kg)
     c = tau[:gridpoints]
-    return PathCoefficients(spline, s, dq, ddq, tau[gridpoints:2 * gridpoints] - c, tau[2 * gridpoints:] - c, c)
+    inner = (s[:-1, None] + (s[1] - s[0]) * np.arange(1, fine + 1) / (fine + 1)).ravel()
+    fine_shape = (gridpoints - 1, fine, NDOF)
+    return PathCoefficients(spline, s, dq, ddq, tau[gridpoints:2 * gridpoints] - c, tau[2 * gridpoints:] - c, c,
+                            spline(inner, 1).reshape(fine_shape), spline(inner, 2).reshape(fine_shape))
+
+
+def _fine_kinematic_cap(coef: PathCoefficients, limit_scale: float) -> np.ndarray:
+    """Largest x (M-1,) each step admits at its inner points under the velocity and acceleration limits
+    alone: |q' sdot| <= qd_max and some u with |q' u + q'' x| <= qdd_max for every pair of joints
+    (|q''_j x| <= qdd_max_j where q'_j vanishes)."""
+    if coef.fine_dq.shape[1] == 0:
+        return np.full(len(coef.s) - 1, np.inf)
+    dq, ddq = coef.fine_dq, coef.fine_ddq
+    lim = limit_scale * QDD_MAX
+    speed_sq = np.min((limit_scale * QD_MAX) ** 2 / np.maximum(dq**2, 1e-300), axis=2)
+    # u within [(-lim_j - q''_j x) / q'_j, (lim_j - q''_j x) / q'_j] (sorted) for every joint j: pairs (j, k)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = ddq / dq  # (M-1, F, 7)
+        w = lim / np.abs(dq)
+        # intervals [-w - r x, w - r x] must overlap: |r_j - r_k| x <= w_j + w_k
+        gap = w[..., :, None] + w[..., None, :]
+        slope = np.abs(r[..., :, None] - r[..., None, :])
+        pair = np.where(slope > 0, gap / slope, np.inf).min(axis=(2, 3))
+    return np.minimum(speed_sq, pair).min(axis=1)
 
 
 def _friction_speed_cap(coef: PathCoefficients, tau_lim: np.ndarray, share: float) -> np.ndarray:
@@ -193,16 +225,42 @@ def _velocity_interval(u_lo, d_lo, u_hi, d_hi, x_velocity) -> tuple[np.ndarray, 
     return np.maximum(lower, 0.0), np.minimum(x_velocity, upper)
 
 
-def _reachable_profile(ds: float, u_lo, d_lo, u_hi, d_hi, x_velocity) -> np.ndarray | None:
-    """sdot^2 at each gridpoint of the time-optimal rest-to-rest profile, or None when no profile
-    reaches the end. The backward pass computes each gridpoint's controllable interval [lo_i, hi_i]
-    (the x from which some admissible u reaches the next one), closed form per step since every
-    constraint row r bounds u by an affine function of x with the same slope d_r on both sides:
+def _eroded(x_hi: np.ndarray, ds: float, window_s: float) -> np.ndarray:
+    """x_hi lowered at each gridpoint to its minimum over the points the motion covers within half a
+    smoothing window either side at that speed (radius sqrt(x_hi) window_s / 2 in s): averaging sdot
+    over the window then cannot carry the speed of a neighbouring dip's approach into the dip."""
+    radius = np.minimum(np.ceil(np.sqrt(np.maximum(x_hi, 0.0)) * 0.5 * window_s / ds), MAX_EROSION_RADIUS)
+    reach = int(radius.max()) if len(radius) else 0
+    if reach == 0:
+        return x_hi
+    offsets = np.arange(-reach, reach + 1)
+    idx = np.clip(np.arange(len(x_hi))[:, None] + offsets, 0, len(x_hi) - 1)
+    return np.where(np.abs(offsets) <= radius[:, None], x_hi[idx], np.inf).min(axis=1)
+
+
+def _step_rows(u_lo: np.ndarray, d: np.ndarray, u_hi: np.ndarray, ds: float):
+    """The constraints on the step i -> i+1 (M-1 steps): the rows at i in x_i and the rows at i+1 in
+    x_i+1 = x_i + 2 ds u, solved for u (TOPP-RA's interpolation discretization). Each stays an
+    interval on u, affine in x_i with one slope for both ends: u_lo + d x <= u <= u_hi + d x."""
+    den = 1.0 - 2.0 * ds * d[1:]
+    pos, neg = den > 1e-12, den < -1e-12
+    inv = 1.0 / np.where(pos | neg, den, 1.0)
+    lo_next = np.where(pos, u_lo[1:] * inv, np.where(neg, u_hi[1:] * inv, -_HUGE))
+    hi_next = np.where(pos, u_hi[1:] * inv, np.where(neg, u_lo[1:] * inv, _HUGE))
+    d_next = np.where(pos | neg, d[1:] * inv, 0.0)
+    return (np.hstack([u_lo[:-1], lo_next]), np.hstack([d[:-1], d_next]), np.hstack([u_hi[:-1], hi_next]))
+
+
+def _reachable_profile(ds: float, u_lo, d, u_hi, x_lo, x_hi) -> np.ndarray | None:
+    """sdot^2 at the M gridpoints of the time-optimal rest-to-rest profile, or None when no profile
+    reaches the end. u_lo, d, u_hi (M-1, R) are the step rows (`_step_rows`), [x_lo, x_hi] (M-1,) the
+    x admissible at the start of each step. The backward pass computes each gridpoint's controllable
+    interval [lo_i, hi_i] (the x from which some admissible u reaches the next one), closed form per
+    step since every row r bounds u by an affine function of x with the same slope d_r on both sides:
     x (1 + 2 ds d_r) against hi_i+1 - 2 ds u_lo_r and lo_i+1 - 2 ds u_hi_r. The forward pass then
-    accelerates as hard as the rows at i (with x_i) and at i+1 (with x_i+1 = x_i + 2 ds u) allow."""
-    m, two_ds = len(x_velocity), 2.0 * ds
-    x_lo, x_hi = _velocity_interval(u_lo, d_lo, u_hi, d_hi, x_velocity)
-    f = 1.0 + two_ds * d_lo
+    accelerates as hard as the rows allow, staying inside the controllable intervals."""
+    m, two_ds = len(x_hi) + 1, 2.0 * ds
+    f = 1.0 + two_ds * d
     pos, neg = f > 1e-12, f < -1e-12
     inv = 1.0 / np.where(pos | neg, f, 1.0)
     brake = -two_ds * u_lo * inv  # the strongest braking row r, divided by its factor
@@ -223,11 +281,7 @@ def _reachable_profile(ds: float, u_lo, d_lo, u_hi, d_hi, x_velocity) -> np.ndar
         lo[i], hi[i] = lo_next, hi_next = bottom, top
     if lo[0] > 0.0:
         return None  # the start is at rest
-    den = 1.0 - two_ds * d_hi
-    ok = den > 1e-12
-    inv = np.where(ok, 1.0 / np.where(ok, den, 1.0), 0.0)
-    slope = np.hstack([d_hi[:-1], np.where(ok, d_hi * inv, 0.0)[1:]]).tolist()
-    offset = np.hstack([u_hi[:-1], np.where(ok, u_hi * inv, _HUGE)[1:]]).tolist()
+    slope, offset = d.tolist(), u_hi.tolist()
     x = [0.0] * m
     xi = 0.0
     for i in range(m - 1):
@@ -308,6 +362,17 @@ def _check_input(q, samples: int, limit_scale: float) -> np.ndarray:
     return q
 
 
+def _smoothing_window(x_hi: np.ndarray, ds: float, samples: int, config: TimeOptimalConfig,
+                      min_first_width: float) -> float:
+    """Estimate of w1 + w2 (s) before the profile exists, from the duration at the largest admissible
+    speeds (a lower bound on the duration)."""
+    speed = np.sqrt(np.maximum(x_hi, 1e-300))
+    duration = float(np.sum(2.0 * ds / (speed[:-1] + speed[1:])))
+    w1, w2 = config.smoothing_widths
+    h = duration / (samples - 1 - w1 - w2)
+    return max(w1 * h, min_first_width) + w2 * h
+
+
 def _worst_ratio(traj: Trajectory, execution) -> float:
     """The largest ratio to a limit that the trajectory reaches: velocities, accelerations and the
     accelerations the velocities imply at its samples, and every ratio of its 1 kHz stream."""
@@ -324,7 +389,7 @@ def time_optimal_timing(task: Task, q, dynamics: PayloadDynamics, *, samples: in
     config = config or TimeOptimalConfig()
     q = _check_input(q, samples, limit_scale)
     validator = validator or Validator(dynamics)
-    coef = path_coefficients(q, task.payload_kg, dynamics, config.gridpoints)
+    coef = path_coefficients(q, task.payload_kg, dynamics, config.gridpoints, config.fine_points)
     if coef is None:
         return TimeOptimalResult(None, "path has fewer than two distinct positions")
     ds = 1.0 / (config.gridpoints - 1)
@@ -335,7 +400,12 @@ def time_optimal_timing(task: Task, q, dynamics: PayloadDynamics, *, samples: in
         bounds = _acceleration_bounds(coef, scale, config.friction_share)
         if bounds is None:
             return TimeOptimalResult(None, "static torque above the limits along the path", scale, attempt)
-        x = _reachable_profile(ds, *bounds)
+        u_lo, d, u_hi = _step_rows(bounds[0], bounds[1], bounds[2], ds)
+        x_lo, x_hi = _velocity_interval(u_lo, d, u_hi, d, bounds[4][:-1])
+        x_hi = np.minimum(x_hi, _fine_kinematic_cap(coef, scale))
+        if config.erode:
+            x_hi = _eroded(x_hi, ds, _smoothing_window(x_hi, ds, int(samples), config, min_width))
+        x = _reachable_profile(ds, u_lo, d, u_hi, x_lo, x_hi)
         profile = None if x is None else _path_parameter(ds, x)
         if profile is None:
             return TimeOptimalResult(None, "no rest-to-rest profile within the limits", scale, attempt)
