@@ -9,7 +9,8 @@ import pytest
 
 from pipeline.core.tasks import load_tasks
 from pipeline.core.validity import Validator
-from pipeline.datagen import DataParams, generate
+from pipeline.data.generate import generate
+from pipeline.data.stages import DataParams
 from pipeline.evaluate import EvalParams, evaluate, file_token, split_method
 from pipeline.shards import read_matrix
 from pipeline.train import TrainConfig, train
