@@ -1,8 +1,16 @@
 """Chi et al. (2023) style conditional 1D temporal U-Net with FiLM global conditioning.
 
-Global conditioning = [diffusion-step embedding, payload encoding, start, goal, (boxes)] (the paper
-uses the first two; start and goal are also inpainted; the boxes with `obstacle_cond`). Each residual block applies FiLM (per-channel scale
-and bias) from it, or a bias only with `film=False` (additive conditioning).
+Global conditioning = [diffusion-step embedding, payload encoding, start, goal, (boxes), (scene embedding)]
+(the paper uses the first two; start and goal are also inpainted; the boxes with `obstacle_cond`, a fixed
+four-slot encoding; the scene embedding with `scene_encoder = "set"`, below). Each residual block applies
+FiLM (per-channel scale and bias) from it, or a bias only with `film=False` (additive conditioning).
+The order and the builder of everything after the step embedding is `conditioning.py`'s.
+
+The set encoder (`BoxSetEncoder`) reads the scene as a set of boxes, any number of them: one MLP with
+shared weights per box (`conditioning.box_set_features` rows), masked max- and mean-pooling over the
+boxes, and a linear head to `scene_dim` numbers. It is permutation-invariant (exactly for the max, up
+to float rounding for the mean) and runs once per plan (`encode_scene`), outside the traced
+`forward(x, t, cond)`, whose cond already holds its output.
 
 Chi et al.'s up path joins the skips of every level but the first: the full-resolution features only
 reach the output through the stride-2 bottleneck. At this project's small widths (32 channels at full
@@ -29,6 +37,9 @@ class DiffusionConfig:
     payload_dim: int = 19
     endpoint_cond: bool = True  # start and goal in the global conditioning
     obstacle_cond: bool = False  # the boxes of the scene too (encodings.scene_features), after start and goal
+    scene_encoder: str = "none"  # "set": the scene's box set through BoxSetEncoder, last in the conditioning
+    scene_dim: int = 32  # width of the set encoder's output (the scene embedding)
+    scene_hidden: int = 64  # width of its per-box MLP
     down_dims: tuple[int, ...] = (64, 128, 256)
     blocks: int = 2  # residual blocks per level and in the middle (Chi et al.: 2); at batch 1 on a CPU the
     # pass costs per layer more than per channel
@@ -41,6 +52,12 @@ class DiffusionConfig:
     # the defaults here are those of checkpoints written before either field existed
     num_train_timesteps: int = 100
     beta_schedule: str = "squaredcos_cap_v2"
+
+    def __post_init__(self):
+        from pipeline.diffusion.conditioning import SCENE_ENCODERS
+
+        if self.scene_encoder not in SCENE_ENCODERS:
+            raise ValueError(f"scene_encoder must be one of {SCENE_ENCODERS}, got {self.scene_encoder!r}")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -58,7 +75,8 @@ class DiffusionConfig:
         from pipeline.diffusion.encodings import BOX_FEATURES, SCENE_SLOTS
 
         return (self.step_embed_dim + self.payload_dim + (14 if self.endpoint_cond else 0)
-                + (SCENE_SLOTS * BOX_FEATURES if self.obstacle_cond else 0))
+                + (SCENE_SLOTS * BOX_FEATURES if self.obstacle_cond else 0)
+                + (self.scene_dim if self.scene_encoder == "set" else 0))
 
 
 PREDICTIONS = ("sample", "epsilon")
@@ -106,6 +124,34 @@ class ConditionalResidualBlock1D(nn.Module):
         return out + self.residual(x)
 
 
+class BoxSetEncoder(nn.Module):
+    """(B, M, F) box features with a (B, M) mask -> (B, out) scene embedding: a shared per-box MLP,
+    masked max- and mean-pooling, log(1 + box count), a linear head. Rows without boxes (M = 0, or all
+    masked) pool to zeros."""
+
+    def __init__(self, features: int, hidden: int, out: int):
+        super().__init__()
+        self.per_box = nn.Sequential(nn.Linear(features, hidden), nn.Mish(), nn.Linear(hidden, hidden), nn.Mish(),
+                                     nn.Linear(hidden, hidden))
+        self.head = nn.Sequential(nn.Mish(), nn.Linear(2 * hidden + 1, out))
+
+    def forward(self, boxes: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        b, m, _ = boxes.shape
+        hidden = self.head[1].in_features // 2
+        if m == 0:
+            pooled = boxes.new_zeros((b, 2 * hidden))
+            count = boxes.new_zeros((b, 1))
+        else:
+            h = self.per_box(boxes)
+            keep = mask.unsqueeze(-1)
+            count = keep.sum(dim=1).to(h.dtype)
+            mean = torch.where(keep, h, 0.0).sum(dim=1) / count.clamp(min=1.0)
+            top = torch.where(keep, h, float("-inf")).amax(dim=1)
+            top = torch.where(count > 0, top, 0.0)
+            pooled = torch.cat([top, mean], dim=-1)
+        return self.head(torch.cat([pooled, torch.log1p(count)], dim=-1))
+
+
 class ConditionalUnet1D(nn.Module):
     def __init__(self, cfg: DiffusionConfig):
         super().__init__()
@@ -137,9 +183,23 @@ class ConditionalUnet1D(nn.Module):
         self.top = ConditionalResidualBlock1D(2 * top, top, cd, k, g, film) if cfg.top_skip else None
         self.final = nn.Sequential(Conv1dBlock(cfg.down_dims[0], cfg.down_dims[0], k, g),
                                    nn.Conv1d(cfg.down_dims[0], cfg.channels, 1))
+        if cfg.scene_encoder == "set":  # created last: the U-Net's initial weights do not depend on it
+            from pipeline.diffusion.conditioning import BOX_SET_FEATURES
+
+            self.scene_encoder = BoxSetEncoder(BOX_SET_FEATURES, cfg.scene_hidden, cfg.scene_dim)
+        else:
+            self.scene_encoder = None
+
+    def encode_scene(self, box_set: torch.Tensor, box_mask: torch.Tensor) -> torch.Tensor:
+        """(B, M, F) box sets and (B, M) masks (`conditioning.build_conditioning`) -> (B, scene_dim), the
+        last part of forward's cond; once per task (`conditioning.planning_conditioning`)."""
+        if self.scene_encoder is None:
+            raise ValueError("this network has no set encoder (scene_encoder is 'none')")
+        return self.scene_encoder(box_set, box_mask)
 
     def forward(self, x: torch.Tensor, timestep: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        """x: (B, horizon, channels); timestep: (B,) or scalar; cond: (B, payload_dim [+14])."""
+        """x: (B, horizon, channels); timestep: (B,) or scalar; cond: (B, global_cond_dim - step_embed_dim),
+        built by `conditioning.py`."""
         x = x.transpose(1, 2)
         if timestep.ndim == 0:
             timestep = timestep.expand(x.shape[0])
