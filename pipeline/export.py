@@ -30,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.core.execution import COMMAND_DT, CommandStream, ExecutionVerdict, check_executable, reference_stream
+from pipeline.core.execution import (COMMAND_DT, TORQUE_RATE_MAX, CommandStream, ExecutionVerdict, check_executable,
+                                     reference_stream)
 from pipeline.core.robot import ARM_JOINTS, NDOF, load_panda
 from pipeline.core.tasks import Task, write_atomic
 from pipeline.record import (_HEADER_DEF, _SEP, _TIME_DEF, TASKS_ATTACHMENT, URDF_ATTACHMENT, _json_number, _stamp,
@@ -89,7 +90,7 @@ def stream_metadata(task: Task, method: str, spec6_reason: str, verdict: Executi
         "spec8_reason": verdict.reason,
         **{f"worst_{name}": float(value) for name, value in verdict.ratios.items()},
         "torque_rate_ratio": float(verdict.torque_rate_ratio),
-        "torque_rate_limit_nm_s": 1000.0,
+        "torque_rate_limit_nm_s": TORQUE_RATE_MAX,
         "commands": int(verdict.commands),
         "command_dt_s": COMMAND_DT,
         "joint_names": list(ARM_JOINTS),
@@ -264,9 +265,11 @@ def export_rows(request: ExportRequest, log=print) -> list[ExportOutcome]:
         outcome = ExportOutcome(i, ids[i], methods[i])
         t = table.column("t")[i]
         q, qd, qdd = (read_matrix(table.column(c), i) for c in ("q", "qd", "qdd"))
-        if not table.column("success")[i].as_py() or not t.is_valid or q is None or qd is None or qdd is None:
+        if not table.column("success")[i].as_py():
             failure = table.column("failure")[i].as_py() if "failure" in table.column_names else ""
-            outcome = ExportOutcome(i, ids[i], methods[i], refused=f"not a success ({failure or 'no trajectory'})")
+            outcome = ExportOutcome(i, ids[i], methods[i], refused=f"not a success ({failure or 'no reason given'})")
+        elif not t.is_valid or q is None or qd is None or qdd is None:
+            outcome = ExportOutcome(i, ids[i], methods[i], refused="no trajectory (null t, q, qd or qdd)")
         else:
             t = t.values.to_numpy()
             valid = validator.check(task, t, q, qd, qdd)

@@ -118,20 +118,25 @@ def test_non_executable_row_is_refused(tmp_path, planned, capsys):
     assert not (tmp_path / "only").exists() or not any((tmp_path / "only").iterdir())
 
 
-def test_invalid_row_is_refused(tmp_path, planned, capsys):
-    """A row claiming success whose trajectory breaks SPEC 6 is checked again and refused."""
+def test_invalid_and_failed_rows_are_refused(tmp_path, planned, capsys):
+    """A row claiming success whose trajectory breaks SPEC 6 is checked again and refused; a failed
+    row is refused with its failure."""
     from pipeline.planners import rows_table
 
     row = dict(planned["rows"]["slsqp"])
     q = np.asarray(row["q"], dtype=float).copy()
     q[len(q) // 2, 1] += 0.05  # positions no longer integrate the velocities
     row["q"] = q
+    failed = {**row, "success": False, "failure": "time budget spent", "t": None, "q": None, "qd": None, "qdd": None}
     table = tmp_path / "tampered.parquet"
-    pq.write_table(rows_table([row]), table)
+    pq.write_table(rows_table([row, failed]), table)
     out = tmp_path / "out"
     rc = main(["export", str(table), "--tasks", str(SPEC_TASKS), "--all", "--out", str(out)])
     assert rc == 1
-    assert "refused, invalid: SPEC 6.4" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "row 0 h424242-0000 slsqp: refused, invalid: SPEC 6.4" in text
+    assert "row 1 h424242-0000 slsqp: refused, not a success (time budget spent)" in text
+    assert "0 of 2 requested rows exported" in text
     assert not out.exists() or not any(out.iterdir())
 
 
