@@ -143,22 +143,21 @@ def path_coefficients(q: np.ndarray, payload_kg: float, dynamics: PayloadDynamic
 
 def _fine_kinematic_cap(coef: PathCoefficients, limit_scale: float) -> np.ndarray:
     """Largest x (M-1,) each step admits at its inner points under the velocity and acceleration limits
-    alone: |q' sdot| <= qd_max and some u with |q' u + q'' x| <= qdd_max for every pair of joints
-    (|q''_j x| <= qdd_max_j where q'_j vanishes)."""
-    if coef.fine_dq.shape[1] == 0:
-        return np.full(len(coef.s) - 1, np.inf)
-    dq, ddq = coef.fine_dq, coef.fine_ddq
+    alone: |q' sdot| <= qd_max and some u with |q' u + q'' x| <= qdd_max."""
+    steps, fine = coef.fine_dq.shape[:2]
+    if fine == 0:
+        return np.full(steps, np.inf)
+    dq, ddq = coef.fine_dq.reshape(-1, NDOF), coef.fine_ddq.reshape(-1, NDOF)
+    speed_sq = np.min((limit_scale * QD_MAX) ** 2 / np.maximum(dq**2, 1e-300), axis=1)
     lim = limit_scale * QDD_MAX
-    speed_sq = np.min((limit_scale * QD_MAX) ** 2 / np.maximum(dq**2, 1e-300), axis=2)
-    # u within [(-lim_j - q''_j x) / q'_j, (lim_j - q''_j x) / q'_j] (sorted) for every joint j: pairs (j, k)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = ddq / dq  # (M-1, F, 7)
-        w = lim / np.abs(dq)
-        # intervals [-w - r x, w - r x] must overlap: |r_j - r_k| x <= w_j + w_k
-        gap = w[..., :, None] + w[..., None, :]
-        slope = np.abs(r[..., :, None] - r[..., None, :])
-        pair = np.where(slope > 0, gap / slope, np.inf).min(axis=(2, 3))
-    return np.minimum(speed_sq, pair).min(axis=1)
+    tiny = np.abs(dq) < 1e-9
+    safe = np.where(tiny, 1.0, dq)
+    u_hi, u_lo, d = lim / np.abs(safe), -lim / np.abs(safe), -ddq / safe
+    u_hi, u_lo = np.where(tiny, _HUGE, u_hi), np.where(tiny, -_HUGE, u_lo)
+    with np.errstate(divide="ignore"):
+        speed_sq = np.minimum(speed_sq, np.min(np.where(tiny, lim / np.abs(ddq), np.inf), axis=1))
+    _, x_hi = _velocity_interval(u_lo, np.where(tiny, 0.0, d), u_hi, speed_sq)
+    return x_hi.reshape(steps, fine).min(axis=1)
 
 
 def _friction_speed_cap(coef: PathCoefficients, tau_lim: np.ndarray, share: float) -> np.ndarray:
@@ -210,19 +209,43 @@ def _acceleration_bounds(coef: PathCoefficients, limit_scale: float, friction_sh
     return u_lo, d, u_hi, d, x_velocity
 
 
-def _velocity_interval(u_lo, d_lo, u_hi, d_hi, x_velocity) -> tuple[np.ndarray, np.ndarray]:
-    """Smallest and largest x (M,) at each gridpoint with some admissible u: every lower bound on u
-    below every upper bound, (d_lo_l - d_hi_h) x <= u_hi_h - u_lo_l for all row pairs (l, h). The
-    smallest is above 0 where rest itself breaks a limit (the arm can only pass there moving); an
-    empty interval (smallest above largest) where no speed is admissible."""
-    gap = u_hi[:, None, :] - u_lo[:, :, None]  # (M, l, h)
-    slope = (d_lo[:, :, None] - d_hi[:, None, :]).reshape(len(gap), -1)
-    gap = gap.reshape(len(slope), -1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = gap / slope
-        upper = np.where(slope > 0, ratio, np.where((slope == 0) & (gap < 0), -1.0, np.inf)).min(axis=1)
-        lower = np.where(slope < 0, ratio, -np.inf).max(axis=1)
-    return np.maximum(lower, 0.0), np.minimum(x_velocity, upper)
+def _velocity_interval(u_lo, d, u_hi, x_cap, iterations: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest and largest x (P,) in [0, x_cap] at each of P points with some admissible u, for rows
+    u_lo + d x <= u <= u_hi + d x (P, R): where g(x) = min_h (u_hi_h + d_h x) - max_l (u_lo_l + d_l x)
+    >= 0. g is concave and piecewise linear, so Newton steps on the active pair of rows converge to
+    its largest root from above (and to its smallest from below), exactly after a few pieces: a
+    vectorized search instead of all R^2 row pairs. The smallest is above 0 where rest itself breaks a
+    limit (the arm can only pass there moving); an empty interval (smallest above largest) where no
+    speed is admissible."""
+    rows = np.arange(len(u_lo))
+
+    def gap_and_slope(x):
+        lower, upper = u_lo + d * x[:, None], u_hi + d * x[:, None]
+        l, h = lower.argmax(axis=1), upper.argmin(axis=1)
+        return upper[rows, h] - lower[rows, l], d[rows, h] - d[rows, l]
+
+    scale = 1e-12 * (1.0 + np.abs(u_lo).clip(max=1e6).max(axis=1) + np.abs(u_hi).clip(max=1e6).max(axis=1))
+    hi = np.minimum(x_cap, 1e12)
+    lo = np.zeros_like(hi)
+    for _ in range(iterations):  # from above: the largest root
+        g, slope = gap_and_slope(hi)
+        bad = g < -scale
+        if not bad.any():
+            break
+        with np.errstate(divide="ignore", invalid="ignore"):
+            hi = np.where(bad, np.where(slope < 0, hi - g / slope, -1.0), hi)
+        hi = np.where(hi < 0.0, -1.0, hi)
+    g, slope = gap_and_slope(lo)
+    below = g < -scale
+    for _ in range(iterations if below.any() else 0):  # from below, where rest is not admissible
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lo = np.where(below, np.where(slope > 0, lo - g / slope, np.inf), lo)
+        lo = np.where(np.isfinite(lo), lo, np.inf)
+        g, slope = gap_and_slope(np.minimum(lo, 1e12))
+        below = below & (g < -scale) & np.isfinite(lo)
+        if not below.any():
+            break
+    return lo, hi
 
 
 def _eroded(x_hi: np.ndarray, ds: float, window_s: float) -> np.ndarray:
@@ -401,7 +424,7 @@ def time_optimal_timing(task: Task, q, dynamics: PayloadDynamics, *, samples: in
         if bounds is None:
             return TimeOptimalResult(None, "static torque above the limits along the path", scale, attempt)
         u_lo, d, u_hi = _step_rows(bounds[0], bounds[1], bounds[2], ds)
-        x_lo, x_hi = _velocity_interval(u_lo, d, u_hi, d, bounds[4][:-1])
+        x_lo, x_hi = _velocity_interval(u_lo, d, u_hi, bounds[4][:-1])
         x_hi = np.minimum(x_hi, _fine_kinematic_cap(coef, scale))
         if config.erode:
             x_hi = _eroded(x_hi, ds, _smoothing_window(x_hi, ds, int(samples), config, min_width))
