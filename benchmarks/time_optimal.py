@@ -11,7 +11,8 @@ Tabletop tasks are sampled with `pipeline.task_sampler.sample_tasks`; each task'
 - `toppra`: `pipeline.timeparam.time_path` (TOPP-RA with the batched payload torque constraint);
 - `time-optimal`: `pipeline.refine.time_optimal.time_optimal_timing` (reachability, jerk limiting and
   its own final SPEC 6 + SPEC 8 checks with backoff), the same call also on the path resampled to
-  `--samples` states (`time-optimal-64`, the diffusion planner's input size).
+  `--samples` states (`time-optimal-64`, the diffusion planner's input size). Its cost includes those
+  checks; how long one of them takes from scratch is reported beside it.
 
 Every result is checked by the project's validator (SPEC 6) and `check_executable` (SPEC 8, counted
 over the valid ones). Paths whose endpoints cannot hold the payload are left out (no timing can be
@@ -34,9 +35,9 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from pipeline.core.dynamics import PayloadDynamics
-from pipeline.core.execution import check_executable
+from pipeline.core.execution import check_executable, reference_stream
 from pipeline.core.retime import minimal_duration
-from pipeline.core.scene import arc_length_knots
+from pipeline.core.scene import arc_length_knots, cached_scene
 from pipeline.core.tasks import write_atomic
 from pipeline.core.validity import Validator
 from pipeline.plan import PlannerConfig, plan_path, seed_process
@@ -85,6 +86,15 @@ def _time_optimal(task, waypoints, dynamics, args, validator):
     return (None if traj is None else (traj.t, traj.q, traj.qd, traj.qdd)), cost, result
 
 
+def _check_cost(task, traj, dynamics, validator) -> float:
+    """Seconds one SPEC 6 + SPEC 8 check of a trajectory takes from scratch (the verdict memos bypassed:
+    an explicit scene and stream), the part of the time-optimal cost that its final checks are."""
+    t0 = time.perf_counter()
+    validator.check(task, *traj, scene=cached_scene(tuple(task.obstacles)))
+    check_executable(task, *traj, dynamics, stream=reference_stream(*traj))
+    return time.perf_counter() - t0
+
+
 def _stats(values) -> dict:
     v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=float)
     if len(v) == 0:
@@ -122,6 +132,7 @@ def run(args) -> dict:
                 timed[name] = (traj, cost)
                 row[f"{name}_attempts"] = result.attempts
                 row[f"{name}_failure"] = result.failure
+                row[f"{name}_check_ms"] = None if traj is None else 1e3 * _check_cost(task, traj, dynamics, validator)
             for name in METHODS:
                 traj, cost = timed[name]
                 row[f"{name}_cost_ms"] = 1e3 * cost
@@ -144,6 +155,10 @@ def run(args) -> dict:
             "duration_s": _stats(r[f"{name}_duration_s"] for r in valid),
             "cost_ms": _stats(r[f"{name}_cost_ms"] for r in rows),
         }
+        if name.startswith("time-optimal"):
+            summary[name]["final_check_ms"] = _stats(r[f"{name}_check_ms"] for r in rows)
+            summary[name]["attempts"] = {str(k): sum(r[f"{name}_attempts"] == k for r in rows)
+                                         for k in sorted({r[f"{name}_attempts"] for r in rows})}
     both = [r for r in rows if r["uniform_valid"] and r["time-optimal_valid"]]
     ratio = _stats(r["time-optimal_duration_s"] / r["uniform_duration_s"] for r in both)
     both_t = [r for r in rows if r["toppra_valid"] and r["time-optimal_valid"]]
@@ -167,6 +182,11 @@ def print_table(report: dict) -> None:
         fmt = lambda x, p: "-" if x is None else f"{x:.{p}f}"  # noqa: E731
         print(f"{name:16s} {s['timed']:5d} {s['valid']:5d} {s['executable']:5d} {fmt(d['median'], 3):>8s} "
               f"{fmt(d['p90'], 3):>8s} {fmt(c['median'], 2):>11s} {fmt(c['p90'], 2):>11s}")
+    for name, s in report["summary"].items():
+        if "final_check_ms" in s and s["final_check_ms"]["n"]:
+            c = s["final_check_ms"]
+            print(f"{name}: of its cost, one final SPEC 6 + SPEC 8 check from scratch takes median {c['median']:.2f} ms, "
+                  f"p90 {c['p90']:.2f} ms; attempts {s['attempts']}")
     for key in ("duration_ratio_time_optimal_to_uniform", "duration_ratio_time_optimal_to_toppra"):
         r = report[key]
         if r["n"]:
