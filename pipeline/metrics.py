@@ -183,9 +183,36 @@ def execution_summary(verdicts: list, index=None) -> dict:
 
 # ------------------------------------------------------------------ clearance
 
+SPHERES_PER_GEOMETRY = 4  # bounding spheres per collision mesh (triangle clusters); boxes get one
+
+
+def _covering_spheres(geometry, placement, k: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres (centers in the joint frame, radii) whose union contains the geometry: a mesh's triangles
+    are clustered by centroid (k-means) and each sphere contains every corner of its triangles (a
+    sphere containing a triangle's corners contains the triangle); a box gets the sphere of its corners."""
+    pad = 1e-9  # m, against rounding: the bound must never exceed the exact distance
+    if not (hasattr(geometry, "num_tris") and geometry.num_tris > 0):  # coal.Box: the hull of its corners
+        h = np.asarray(geometry.halfSide, dtype=float)
+        return placement.translation[None].copy(), np.array([np.linalg.norm(h) + pad])
+    verts = np.array(geometry.vertices(), dtype=float) @ placement.rotation.T + placement.translation
+    tris = np.array([[t[0], t[1], t[2]] for t in map(geometry.tri_indices, range(geometry.num_tris))], dtype=int)
+    corners = verts[tris]  # (T, 3, 3)
+    centroid = corners.mean(axis=1)
+    k = min(k, len(tris))
+    centers = centroid[rng.choice(len(tris), size=k, replace=False)]
+    for _ in range(20):
+        assign = np.argmin(((centroid[:, None] - centers[None]) ** 2).sum(-1), axis=1)
+        centers = np.array([centroid[assign == j].mean(0) if np.any(assign == j) else centers[j] for j in range(k)])
+    assign = np.argmin(((centroid[:, None] - centers[None]) ** 2).sum(-1), axis=1)
+    used = [j for j in range(k) if np.any(assign == j)]
+    radii = np.array([np.linalg.norm(corners[assign == j] - centers[j], axis=-1).max() + pad for j in used])
+    return centers[used], radii
+
+
 class ClearanceModel:
     """The robot geometries that SPEC 3 checks against obstacles (the Panda's collision model without
-    the base link), with a bounding sphere of each in its joint's frame."""
+    the base link), each covered by a few spheres in its joint's frame (a lower bound on its distance
+    to a box), and batched forward kinematics of the revolute-z arm joints."""
 
     def __init__(self, panda=None):
         import pinocchio as pin
@@ -194,32 +221,57 @@ class ClearanceModel:
 
         self.pin = pin
         self.panda = panda or load_panda()
+        model = self.panda.model
         geoms = self.panda.collision_model.geometryObjects
         self.ids = [i for i, g in enumerate(geoms) if not g.name.startswith(BASE_LINK_PREFIX)]
         self.shapes = [geoms[i].geometry for i in self.ids]
         self.parent = np.array([geoms[i].parentJoint for i in self.ids])
         self.local = [geoms[i].placement for i in self.ids]
-        centers, radii = [], []
-        for i in self.ids:
-            g = geoms[i].geometry
-            g.computeLocalAABB()
-            centers.append(geoms[i].placement.act(np.asarray(g.aabb_center, dtype=float)))
-            radii.append(float(g.aabb_radius))
-        self.sphere_center = np.array(centers)  # (G, 3) in the parent joint's frame
-        self.sphere_radius = np.array(radii)  # (G,)
-        self.data = self.panda.model.createData()
+        rng = np.random.default_rng(0)
+        centers, radii, owner = [], [], []
+        for g, i in enumerate(self.ids):
+            c, r = _covering_spheres(geoms[i].geometry, geoms[i].placement, SPHERES_PER_GEOMETRY, rng)
+            centers.append(c)
+            radii.append(r)
+            owner += [g] * len(r)
+        self.sphere_center = np.vstack(centers)  # (S, 3) in the parent joint's frame
+        self.sphere_radius = np.concatenate(radii)  # (S,)
+        self.sphere_geometry = np.array(owner)  # (S,) index into self.ids
+        self.sphere_joint = self.parent[self.sphere_geometry]
+        self.sphere_start = np.searchsorted(self.sphere_geometry, np.arange(len(self.ids)))  # first sphere of each
+        # farthest point of each geometry from its joint's origin (m): how far it moves when the joint turns
+        self.reach = np.maximum.reduceat(np.linalg.norm(self.sphere_center, axis=1) + self.sphere_radius,
+                                         self.sphere_start)
+        self.revolute_z = all(model.joints[j].shortname() == "JointModelRZ" for j in range(1, model.njoints))
+        self.joint_rot = np.array([model.jointPlacements[j].rotation for j in range(model.njoints)])
+        self.joint_trans = np.array([model.jointPlacements[j].translation for j in range(model.njoints)])
+        self.joint_parent = np.array(model.parents)
+        self.data = model.createData()
 
     def joint_frames(self, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """World rotations (M, J, 3, 3) and translations (M, J, 3) of every joint at configurations qs (M, 7)."""
-        pin, model, data = self.pin, self.panda.model, self.data
-        nj = model.njoints
-        rot = np.empty((len(qs), nj, 3, 3))
-        trans = np.empty((len(qs), nj, 3))
-        for m, q in enumerate(qs):
-            pin.forwardKinematics(model, data, q)
-            for j in range(nj):
-                rot[m, j] = data.oMi[j].rotation
-                trans[m, j] = data.oMi[j].translation
+        """World rotations (M, J, 3, 3) and translations (M, J, 3) of every joint (the universe first) at
+        configurations qs (M, 7): batched over M for a chain of revolute-z joints, else pinocchio's
+        forward kinematics configuration by configuration."""
+        model = self.panda.model
+        qs = np.atleast_2d(np.asarray(qs, dtype=float))
+        nj, m = model.njoints, len(qs)
+        rot = np.empty((m, nj, 3, 3))
+        trans = np.empty((m, nj, 3))
+        if not self.revolute_z:
+            for i, q in enumerate(qs):
+                self.pin.forwardKinematics(model, self.data, q)
+                for j in range(nj):
+                    rot[i, j] = self.data.oMi[j].rotation
+                    trans[i, j] = self.data.oMi[j].translation
+            return rot, trans
+        rot[:, 0], trans[:, 0] = np.eye(3), 0.0
+        c, s = np.cos(qs), np.sin(qs)
+        rz = np.zeros((m, qs.shape[1], 3, 3))
+        rz[..., 0, 0], rz[..., 0, 1], rz[..., 1, 0], rz[..., 1, 1], rz[..., 2, 2] = c, -s, s, c, 1.0
+        for j in range(1, nj):
+            pr, pt = rot[:, self.joint_parent[j]], trans[:, self.joint_parent[j]]
+            trans[:, j] = pt + pr @ self.joint_trans[j]
+            rot[:, j] = pr @ self.joint_rot[j] @ rz[:, model.joints[j].idx_q]
         return rot, trans
 
 
@@ -242,8 +294,11 @@ def _box_arrays(obstacles: tuple[Box, ...]):
 
 def min_clearance(obstacles: list[Box], q: np.ndarray, model: ClearanceModel | None = None) -> float:
     """Smallest distance (m) from the robot to any box along the densified path q (N, 7); inf without
-    obstacles. Exact coal distances on the collision geometry, taken in order of a sphere lower bound
-    until that bound exceeds the smallest distance found."""
+    obstacles. Exact coal distances on the collision geometry, where a lower bound says they can matter:
+    pairs (configuration, robot geometry, box) are taken in order of their covering spheres' distance
+    to the box, and every exact distance also bounds the same pair at the other configurations (it
+    shrinks by at most how far the geometry moves between them); a pair whose bound is at least the
+    smallest distance found is skipped, and the walk stops once the sphere bounds are."""
     import coal
 
     if not obstacles:
@@ -253,29 +308,37 @@ def min_clearance(obstacles: list[Box], q: np.ndarray, model: ClearanceModel | N
     shapes, placements, box_rot, box_center, box_half = _box_arrays(tuple(obstacles))
     qs = densify(np.asarray(q, dtype=float))
     rot, trans = model.joint_frames(qs)
-    r_parent = rot[:, model.parent]  # (M, G, 3, 3)
-    centers = trans[:, model.parent] + np.einsum("mgij,gj->mgi", r_parent, model.sphere_center)  # (M, G, 3)
-    rel = centers[:, :, None, :] - box_center[None, None]  # (M, G, K, 3)
-    local = np.einsum("mgki,kij->mgkj", rel, box_rot)  # R^T (p - c)
+    centers = trans[:, model.sphere_joint] + np.einsum("msij,sj->msi", rot[:, model.sphere_joint], model.sphere_center)
+    rel = centers[:, :, None, :] - box_center[None, None]  # (M, S, K, 3)
+    local = np.einsum("mski,kij->mskj", rel, box_rot)  # R^T (p - c)
     outside = np.linalg.norm(np.maximum(np.abs(local) - box_half, 0.0), axis=-1)
-    bound = outside - model.sphere_radius[None, :, None]  # (M, G, K): lower bound on the pair's distance
+    sphere_bound = outside - model.sphere_radius[None, :, None]  # (M, S, K)
+    # (M, G, K): lower bound on each pair's distance, the nearest of the geometry's spheres (stored in runs)
+    bound = np.minimum.reduceat(sphere_bound, model.sphere_start, axis=1)
     order = np.argsort(bound, axis=None)
-    flat = bound.ravel()
+    first_bound = bound.ravel().copy()
     best = np.inf
     request, result = coal.DistanceRequest(), coal.DistanceResult()
-    G, K = bound.shape[1], bound.shape[2]
+    n_geom, n_box = bound.shape[1], bound.shape[2]
+    box_tf = [coal.Transform3s(pl.rotation, pl.translation) for pl in placements]
     for idx in order:
-        if flat[idx] >= best:
+        if first_bound[idx] >= best:
             break
-        m, rest = divmod(int(idx), G * K)
-        g, k = divmod(rest, K)
+        m, rest = divmod(int(idx), n_geom * n_box)
+        g, k = divmod(rest, n_box)
+        if bound[m, g, k] >= best:
+            continue
         j = model.parent[g]
-        oMi = pin.SE3(rot[m, j], trans[m, j])
-        oMg = oMi * model.local[g]
+        oMg = pin.SE3(rot[m, j], trans[m, j]) * model.local[g]
         result.clear()
-        d = coal.distance(model.shapes[g], coal.Transform3s(oMg.rotation, oMg.translation), shapes[k],
-                          coal.Transform3s(placements[k].rotation, placements[k].translation), request, result)
-        best = min(best, float(d))
+        d = float(coal.distance(model.shapes[g], coal.Transform3s(oMg.rotation, oMg.translation), shapes[k], box_tf[k],
+                                request, result))
+        best = min(best, d)
+        # every point of geometry g lies within reach[g] of joint j's origin: between configurations it
+        # moves at most |o' - o| + |R' - R| reach, with |R' - R| (spectral) = sqrt(3 - trace(R^T R'))
+        turn = np.sqrt(np.maximum(3.0 - np.einsum("mab,ab->m", rot[:, j], rot[m, j]), 0.0))
+        moved = np.linalg.norm(trans[:, j] - trans[m, j], axis=1) + turn * model.reach[g]
+        np.maximum(bound[:, g, k], d - moved - 1e-9, out=bound[:, g, k])
     return best
 
 
