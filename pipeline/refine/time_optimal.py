@@ -5,14 +5,18 @@ length s in [0, 1]. Along it, with u = sddot and x = sdot^2,
 
     qd = q'(s) sdot,   qdd = q'(s) u + q''(s) x,   tau = a(s) u + b(s) x + c(s) + friction(qd)
 
-(a, b, c from one batched RNEA on the model carrying the payload). Every velocity, acceleration and
-torque limit is then an interval on u that moves linearly with x, at each of `gridpoints` points
-uniform in s. A backward pass gives the largest controllable x at each point (closed form per point:
-the most the path can brake from there, and the least speed from which it still reaches the next
-point, where rest itself breaks a torque limit), a forward pass accelerates as hard as the constraints at
-both ends of each step allow (the time-optimal bang-bang profile, as in TOPP-RA's reachability
-analysis). Friction is velocity-dependent: it is bounded at each point by its value at the speed the
-velocity limits allow there (between 0 and that value, by its monotonicity).
+(a, b, c from one batched RNEA on the model carrying the payload). Every acceleration and torque
+limit is then an interval on u whose ends move linearly with x, the velocity limits a bound on x,
+at each of `gridpoints` points uniform in s. A step i -> i+1 (constant u) must meet the rows of both
+its ends (TOPP-RA's interpolation discretization); the speed is also capped by the kinematic limits
+at a few points inside each step, where the spline's curvature can peak. The admissible x of each
+step is an interval (its lower end above 0 where rest alone breaks a torque limit), found by Newton
+steps on the active rows of a concave piecewise-linear gap. A backward pass gives each gridpoint's
+controllable interval (closed form per step), a forward pass accelerates as hard as the rows allow
+inside it: the time-optimal bang-bang profile of TOPP-RA's reachability analysis. Friction depends
+on the velocity: it is bounded at each point by its value at the speed the velocity limits allow
+there (it lies between 0 and that value, being monotone), that speed capped where friction would
+take more than `friction_share` of the torque room rest leaves.
 
 The bang-bang path acceleration is then made jerk-limited by convolving s(t) with two box filters in
 time (exactly, through the antiderivatives of the piecewise-quadratic s(t)): the first bounds
@@ -23,8 +27,8 @@ along the smoothed motion; positions are resampled along the spline (the caller 
 again on them).
 
 A final check with the project's validator (SPEC 6, collisions included) and `check_executable`
-(SPEC 8) decides; on a limit failure the limit scale backs off and the passes run again on the same
-path coefficients, so the result is valid and executable, or None.
+(SPEC 8) decides; on a limit failure the limit scale backs off by the worst ratio to a limit and the
+passes run again on the same path coefficients, so the result is valid and executable, or None.
 """
 
 from __future__ import annotations
@@ -45,7 +49,6 @@ from pipeline.planners.base import Trajectory
 
 COLLISION_CONDITION = 7  # SPEC 6.7: no time scaling of the same path can change it
 _HUGE = 1e30
-MAX_EROSION_RADIUS = 24  # gridpoints
 
 
 @dataclass(frozen=True)
@@ -59,7 +62,6 @@ class TimeOptimalConfig:
         change keeps joint jerk below this fraction of libfranka's limits (its term q'(s) s''').
     friction_share: friction is bounded at each gridpoint at a speed where it takes at most this share
         of the torque room that rest leaves there.
-    erode: lower the speed bound near its dips by the reach of the smoothing window (fewer backoffs).
     backoff: largest factor on the limit scale after a trajectory fails a limit check; smaller when
         the worst ratio to a limit (less `backoff_margin`) asks for it.
     attempts: timings tried (the first at `limit_scale`, then backed off) before giving up.
@@ -70,7 +72,6 @@ class TimeOptimalConfig:
     smoothing_widths: tuple[float, float] = (1.0, 1.0)
     jerk_fraction: float = 0.5
     friction_share: float = 0.5
-    erode: bool = False
     backoff: float = 0.97
     backoff_margin: float = 0.01
     attempts: int = 4
@@ -78,6 +79,8 @@ class TimeOptimalConfig:
     def __post_init__(self):
         if self.gridpoints < 3:
             raise ValueError(f"gridpoints must be >= 3, got {self.gridpoints}")
+        if self.fine_points < 0:
+            raise ValueError(f"fine_points must be >= 0, got {self.fine_points}")
         if len(self.smoothing_widths) != 2 or min(self.smoothing_widths) <= 0:
             raise ValueError(f"smoothing_widths must be two positive widths, got {self.smoothing_widths}")
         if not 0 < self.jerk_fraction <= 1:
@@ -178,8 +181,8 @@ def _friction_speed_cap(coef: PathCoefficients, tau_lim: np.ndarray, share: floa
 
 
 def _acceleration_bounds(coef: PathCoefficients, limit_scale: float, friction_share: float):
-    """The constraints as u in [max_r (lo_r + d_r x), min_r (hi_r + d_r x)] per gridpoint (M, 2*7 rows
-    each), and the velocity limit x <= x_velocity (M,), which also holds the rows whose u-coefficient
+    """The constraints as u in [max_r (u_lo_r + d_r x), min_r (u_hi_r + d_r x)] per gridpoint: u_lo, d,
+    u_hi (M, 2*7 rows: acceleration, torque), and the velocity limit x <= x_velocity (M,), which also holds the rows whose u-coefficient
     vanishes and the friction speed cap; None when rest at either end breaks a torque limit."""
     # the scale is a margin for motion: where rest alone needs more, the limit itself applies
     tau_lim = np.where(np.abs(coef.c) > limit_scale * TAU_MAX, TAU_MAX, limit_scale * TAU_MAX)
@@ -206,7 +209,7 @@ def _acceleration_bounds(coef: PathCoefficients, limit_scale: float, friction_sh
     with np.errstate(divide="ignore", invalid="ignore"):
         x_row = np.where(beta > 0, (hi - gamma) / beta, np.where(beta < 0, (lo - gamma) / beta, np.inf))
     x_velocity = np.minimum(speed_sq, np.min(np.where(tiny, x_row, np.inf), axis=1))
-    return u_lo, d, u_hi, d, x_velocity
+    return u_lo, d, u_hi, x_velocity
 
 
 def _velocity_interval(u_lo, d, u_hi, x_cap, iterations: int = 16) -> tuple[np.ndarray, np.ndarray]:
@@ -246,19 +249,6 @@ def _velocity_interval(u_lo, d, u_hi, x_cap, iterations: int = 16) -> tuple[np.n
         if not below.any():
             break
     return lo, hi
-
-
-def _eroded(x_hi: np.ndarray, ds: float, window_s: float) -> np.ndarray:
-    """x_hi lowered at each gridpoint to its minimum over the points the motion covers within half a
-    smoothing window either side at that speed (radius sqrt(x_hi) window_s / 2 in s): averaging sdot
-    over the window then cannot carry the speed of a neighbouring dip's approach into the dip."""
-    radius = np.minimum(np.ceil(np.sqrt(np.maximum(x_hi, 0.0)) * 0.5 * window_s / ds), MAX_EROSION_RADIUS)
-    reach = int(radius.max()) if len(radius) else 0
-    if reach == 0:
-        return x_hi
-    offsets = np.arange(-reach, reach + 1)
-    idx = np.clip(np.arange(len(x_hi))[:, None] + offsets, 0, len(x_hi) - 1)
-    return np.where(np.abs(offsets) <= radius[:, None], x_hi[idx], np.inf).min(axis=1)
 
 
 def _step_rows(u_lo: np.ndarray, d: np.ndarray, u_hi: np.ndarray, ds: float):
@@ -385,17 +375,6 @@ def _check_input(q, samples: int, limit_scale: float) -> np.ndarray:
     return q
 
 
-def _smoothing_window(x_hi: np.ndarray, ds: float, samples: int, config: TimeOptimalConfig,
-                      min_first_width: float) -> float:
-    """Estimate of w1 + w2 (s) before the profile exists, from the duration at the largest admissible
-    speeds (a lower bound on the duration)."""
-    speed = np.sqrt(np.maximum(x_hi, 1e-300))
-    duration = float(np.sum(2.0 * ds / (speed[:-1] + speed[1:])))
-    w1, w2 = config.smoothing_widths
-    h = duration / (samples - 1 - w1 - w2)
-    return max(w1 * h, min_first_width) + w2 * h
-
-
 def _worst_ratio(traj: Trajectory, execution) -> float:
     """The largest ratio to a limit that the trajectory reaches: velocities, accelerations and the
     accelerations the velocities imply at its samples, and every ratio of its 1 kHz stream."""
@@ -411,6 +390,8 @@ def time_optimal_timing(task: Task, q, dynamics: PayloadDynamics, *, samples: in
     """`time_optimal_trajectory` with the reason of a failure, the limit scale used and the attempts."""
     config = config or TimeOptimalConfig()
     q = _check_input(q, samples, limit_scale)
+    if samples - 1 <= sum(config.smoothing_widths):
+        raise ValueError(f"samples must exceed 1 + the smoothing widths {config.smoothing_widths}, got {samples}")
     validator = validator or Validator(dynamics)
     coef = path_coefficients(q, task.payload_kg, dynamics, config.gridpoints, config.fine_points)
     if coef is None:
@@ -418,16 +399,15 @@ def time_optimal_timing(task: Task, q, dynamics: PayloadDynamics, *, samples: in
     ds = 1.0 / (config.gridpoints - 1)
     start, goal = np.asarray(task.start, dtype=float), np.asarray(task.goal, dtype=float)
     min_width = float(np.max(2.0 * QDD_MAX / (config.jerk_fraction * JERK_MAX)))
-    scale, failure = float(limit_scale), ""
+    scale = tried = float(limit_scale)
+    failure = ""
     for attempt in range(1, config.attempts + 1):
         bounds = _acceleration_bounds(coef, scale, config.friction_share)
         if bounds is None:
             return TimeOptimalResult(None, "static torque above the limits along the path", scale, attempt)
-        u_lo, d, u_hi = _step_rows(bounds[0], bounds[1], bounds[2], ds)
-        x_lo, x_hi = _velocity_interval(u_lo, d, u_hi, bounds[4][:-1])
+        u_lo, d, u_hi = _step_rows(*bounds[:3], ds)
+        x_lo, x_hi = _velocity_interval(u_lo, d, u_hi, bounds[3][:-1])
         x_hi = np.minimum(x_hi, _fine_kinematic_cap(coef, scale))
-        if config.erode:
-            x_hi = _eroded(x_hi, ds, _smoothing_window(x_hi, ds, int(samples), config, min_width))
         x = _reachable_profile(ds, u_lo, d, u_hi, x_lo, x_hi)
         profile = None if x is None else _path_parameter(ds, x)
         if profile is None:
@@ -443,9 +423,10 @@ def time_optimal_timing(task: Task, q, dynamics: PayloadDynamics, *, samples: in
         if execution.ratios.get("position", 0.0) > 0.0:
             return TimeOptimalResult(None, f"SPEC 8: {execution.reason}", scale, attempt)
         failure = f"SPEC 6.{verdict.condition}: {verdict.reason}" if not verdict.valid else f"SPEC 8: {execution.reason}"
+        tried = scale
         # a limit broken between gridpoints or by the smoothing: scale the limits down by what it took
         scale *= min(config.backoff, (1.0 - config.backoff_margin) / max(_worst_ratio(traj, execution), 1e-9))
-    return TimeOptimalResult(None, failure, scale, config.attempts)
+    return TimeOptimalResult(None, failure, tried, config.attempts)
 
 
 def time_optimal_trajectory(task: Task, q, dynamics: PayloadDynamics, *, samples: int = 64, limit_scale: float = 0.99,
