@@ -1,7 +1,7 @@
 """Timing the same OMPL paths three ways: uniform scaling, plain TOPP-RA, time-optimal jerk-limited.
 
     python benchmarks/time_optimal.py [--tasks 51] [--seed 7031] [--payloads 3 6 9] [--limit-scale 0.98]
-        [--samples 64] [--out reports/time_optimal.json]
+        [--samples 64] [--repeat 1] [--out reports/time_optimal.json]
 
 Tabletop tasks are sampled with `pipeline.task_sampler.sample_tasks`; each task's RRTConnect path
 (`pipeline.plan.plan_path`, OMPL seeded once) is timed at every payload by
@@ -17,7 +17,8 @@ Tabletop tasks are sampled with `pipeline.task_sampler.sample_tasks`; each task'
 Every result is checked by the project's validator (SPEC 6) and `check_executable` (SPEC 8, counted
 over the valid ones). Paths whose endpoints cannot hold the payload are left out (no timing can be
 valid). Prints a table (medians and p90 of duration over the rows each method timed validly, and of
-its cost in ms) and writes the numbers with the command, git commit and date to `--out` (atomic).
+its cost in ms: wall and CPU time (this thread's, `time.thread_time`, which a shared machine's
+scheduler does not inflate) of the first call, and the least wall time over `--repeat` calls) and writes the numbers with the command, git commit and date to `--out` (atomic).
 Timings share the machine with other work: compare the methods within one run.
 """
 
@@ -60,39 +61,50 @@ def quintic_profile(waypoints: np.ndarray, samples: int):
     return spline(s), spline(s, 1) * sd[:, None], spline(s, 2) * (sd**2)[:, None] + spline(s, 1) * sdd[:, None]
 
 
+def _timed(call, repeat: int):
+    """(result of the first call, (its wall seconds, its CPU seconds in this thread), the least wall
+    seconds over `repeat` calls)."""
+    costs = []
+    for k in range(repeat):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        out = call()
+        costs.append(time.perf_counter() - t0)
+        if k == 0:
+            first, cpu = out, time.thread_time() - c0
+    return first, (costs[0], cpu), min(costs)
+
+
 def _uniform(task, waypoints, dynamics, args):
     q, dq, ddq = quintic_profile(waypoints, args.samples)
-    t0 = time.perf_counter()
-    duration = minimal_duration(q, dq, ddq, task.payload_kg, dynamics, args.limit_scale)
-    cost = time.perf_counter() - t0
+    duration, cost, least = _timed(lambda: minimal_duration(q, dq, ddq, task.payload_kg, dynamics, args.limit_scale),
+                                   args.repeat)
     if not np.isfinite(duration):
-        return None, cost
-    return (np.linspace(0.0, duration, args.samples), q, dq / duration, ddq / duration**2), cost
+        return None, cost, least
+    return (np.linspace(0.0, duration, args.samples), q, dq / duration, ddq / duration**2), cost, least
 
 
 def _toppra(task, waypoints, dynamics, args):
-    t0 = time.perf_counter()
-    traj = time_path(waypoints, task.payload_kg, dynamics, TimingConfig(samples=args.samples, limit_scale=args.limit_scale))
-    cost = time.perf_counter() - t0
-    return (None if traj is None else (traj.t, traj.q, traj.qd, traj.qdd)), cost
+    cfg = TimingConfig(samples=args.samples, limit_scale=args.limit_scale)
+    traj, cost, least = _timed(lambda: time_path(waypoints, task.payload_kg, dynamics, cfg), args.repeat)
+    return (None if traj is None else (traj.t, traj.q, traj.qd, traj.qdd)), cost, least
 
 
 def _time_optimal(task, waypoints, dynamics, args, validator):
-    t0 = time.perf_counter()
-    result = time_optimal_timing(task, waypoints, dynamics, samples=args.samples, limit_scale=args.limit_scale,
-                                 validator=validator)
-    cost = time.perf_counter() - t0
+    result, cost, least = _timed(lambda: time_optimal_timing(task, waypoints, dynamics, samples=args.samples,
+                                                             limit_scale=args.limit_scale, validator=validator),
+                                 args.repeat)
     traj = result.trajectory
-    return (None if traj is None else (traj.t, traj.q, traj.qd, traj.qdd)), cost, result
+    return (None if traj is None else (traj.t, traj.q, traj.qd, traj.qdd)), cost, least, result
 
 
 def _check_cost(task, traj, dynamics, validator) -> float:
-    """Seconds one SPEC 6 + SPEC 8 check of a trajectory takes from scratch (the verdict memos bypassed:
-    an explicit scene and stream), the part of the time-optimal cost that its final checks are."""
-    t0 = time.perf_counter()
+    """CPU seconds (this thread) one SPEC 6 + SPEC 8 check of a trajectory takes from scratch (the
+    verdict memos bypassed: an explicit scene and stream), the part of the time-optimal cost that each
+    of its final checks is."""
+    t0 = time.thread_time()
     validator.check(task, *traj, scene=cached_scene(tuple(task.obstacles)))
     check_executable(task, *traj, dynamics, stream=reference_stream(*traj))
-    return time.perf_counter() - t0
+    return time.thread_time() - t0
 
 
 def _stats(values) -> dict:
@@ -128,14 +140,16 @@ def run(args) -> dict:
             timed = {"uniform": _uniform(task, path.waypoints, dynamics, args),
                      "toppra": _toppra(task, path.waypoints, dynamics, args)}
             for name, q_in in (("time-optimal", path.waypoints), ("time-optimal-64", line)):
-                traj, cost, result = _time_optimal(task, q_in, dynamics, args, validator)
-                timed[name] = (traj, cost)
+                traj, cost, least, result = _time_optimal(task, q_in, dynamics, args, validator)
+                timed[name] = (traj, cost, least)
                 row[f"{name}_attempts"] = result.attempts
                 row[f"{name}_failure"] = result.failure
                 row[f"{name}_check_ms"] = None if traj is None else 1e3 * _check_cost(task, traj, dynamics, validator)
             for name in METHODS:
-                traj, cost = timed[name]
+                traj, (cost, cpu), least = timed[name]
                 row[f"{name}_cost_ms"] = 1e3 * cost
+                row[f"{name}_cpu_ms"] = 1e3 * cpu
+                row[f"{name}_least_cost_ms"] = 1e3 * least
                 if traj is None:
                     row.update({f"{name}_duration_s": None, f"{name}_valid": False, f"{name}_executable": False})
                     continue
@@ -154,6 +168,8 @@ def run(args) -> dict:
             "executable": sum(r[f"{name}_executable"] for r in valid),
             "duration_s": _stats(r[f"{name}_duration_s"] for r in valid),
             "cost_ms": _stats(r[f"{name}_cost_ms"] for r in rows),
+            "cpu_ms": _stats(r[f"{name}_cpu_ms"] for r in rows),
+            "least_cost_ms": _stats(r[f"{name}_least_cost_ms"] for r in rows),
         }
         if name.startswith("time-optimal"):
             summary[name]["final_check_ms"] = _stats(r[f"{name}_check_ms"] for r in rows)
@@ -166,7 +182,7 @@ def run(args) -> dict:
     return {"command": " ".join([Path(sys.argv[0]).as_posix()] + sys.argv[1:]), "git_commit": _git_commit(),
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "settings": {"tasks": args.tasks, "seed": args.seed, "payloads": args.payloads,
-                         "limit_scale": args.limit_scale, "samples": args.samples},
+                         "limit_scale": args.limit_scale, "samples": args.samples, "repeat": args.repeat},
             "paths": len(rows), "summary": summary,
             "duration_ratio_time_optimal_to_uniform": ratio, "duration_ratio_time_optimal_to_toppra": ratio_t,
             "rows": rows}
@@ -176,16 +192,17 @@ def print_table(report: dict) -> None:
     print(f"{report['paths']} paths ({report['settings']['tasks']} tasks x payloads {report['settings']['payloads']}), "
           f"limit scale {report['settings']['limit_scale']}")
     print(f"{'method':16s} {'timed':>5s} {'valid':>5s} {'exec':>5s} {'T med s':>8s} {'T p90 s':>8s} "
-          f"{'cost med ms':>11s} {'cost p90 ms':>11s}")
+          f"{'wall med':>8s} {'wall p90':>8s} {'cpu med':>7s} {'cpu p90':>7s} {'least med':>9s} {'least p90':>9s}  (ms)")
     for name, s in report["summary"].items():
-        d, c = s["duration_s"], s["cost_ms"]
+        d, c, cpu, lc = s["duration_s"], s["cost_ms"], s["cpu_ms"], s["least_cost_ms"]
         fmt = lambda x, p: "-" if x is None else f"{x:.{p}f}"  # noqa: E731
         print(f"{name:16s} {s['timed']:5d} {s['valid']:5d} {s['executable']:5d} {fmt(d['median'], 3):>8s} "
-              f"{fmt(d['p90'], 3):>8s} {fmt(c['median'], 2):>11s} {fmt(c['p90'], 2):>11s}")
+              f"{fmt(d['p90'], 3):>8s} {fmt(c['median'], 2):>8s} {fmt(c['p90'], 2):>8s} {fmt(cpu['median'], 2):>7s} "
+              f"{fmt(cpu['p90'], 2):>7s} {fmt(lc['median'], 2):>9s} {fmt(lc['p90'], 2):>9s}")
     for name, s in report["summary"].items():
         if "final_check_ms" in s and s["final_check_ms"]["n"]:
             c = s["final_check_ms"]
-            print(f"{name}: of its cost, one final SPEC 6 + SPEC 8 check from scratch takes median {c['median']:.2f} ms, "
+            print(f"{name}: of its cost, one final SPEC 6 + SPEC 8 check from scratch takes median {c['median']:.2f} ms CPU, "
                   f"p90 {c['p90']:.2f} ms; attempts {s['attempts']}")
     for key in ("duration_ratio_time_optimal_to_uniform", "duration_ratio_time_optimal_to_toppra"):
         r = report[key]
@@ -200,6 +217,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--payloads", type=float, nargs="+", default=[3.0, 6.0, 9.0])
     ap.add_argument("--limit-scale", type=float, default=0.98)
     ap.add_argument("--samples", type=int, default=64)
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="time every call this many times; 'least' is the fastest (the time-optimal calls after the "
+                         "first find their checks' verdicts remembered: the timing work alone)")
     ap.add_argument("--out", default="reports/time_optimal.json")
     args = ap.parse_args(argv)
     if args.tasks < 1:
@@ -208,6 +228,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--payloads must be finite and >= 0 kg, got {args.payloads}")
     if not 0 < args.limit_scale <= 1:
         ap.error(f"--limit-scale must be in (0, 1], got {args.limit_scale}")
+    if args.repeat < 1:
+        ap.error(f"--repeat must be >= 1, got {args.repeat}")
     if args.samples < 4:
         ap.error(f"--samples must be >= 4, got {args.samples}")
     report = run(args)

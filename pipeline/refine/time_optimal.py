@@ -279,16 +279,28 @@ def _reachable_profile(ds: float, u_lo, d, u_hi, x_lo, x_hi) -> np.ndarray | Non
     brake = -two_ds * u_lo * inv  # the strongest braking row r, divided by its factor
     push = -two_ds * u_hi * inv  # the strongest acceleration row r, divided by its factor
     # upper bounds on x_i: (hi' - 2ds u_lo) / f for f > 0, (lo' - 2ds u_hi) / f for f < 0; lower bounds swapped
-    up_hi, up_lo = np.where(pos, inv, 0.0).tolist(), np.where(neg, inv, 0.0).tolist()
-    up_b = np.where(pos, brake, np.where(neg, push, _HUGE)).tolist()
-    dn_b = np.where(pos, push, np.where(neg, brake, -_HUGE)).tolist()
+    pos_slope = np.where(pos, inv, 0.0).tolist()
+    pos_brake, pos_push = np.where(pos, brake, _HUGE).tolist(), np.where(pos, push, -_HUGE).tolist()
+    has_neg = neg.any(axis=1).tolist()
+    neg_slope = np.where(neg, inv, 0.0).tolist()
+    neg_brake, neg_push = np.where(neg, brake, -_HUGE).tolist(), np.where(neg, push, _HUGE).tolist()
+    # while the next interval starts at 0 (the usual case), the lower bound needs no row evaluation
+    bottom_at_rest = np.maximum(x_lo, np.where(pos, push, -_HUGE).max(axis=1)).tolist()
     lo_cap, hi_cap = x_lo.tolist(), x_hi.tolist()
     lo, hi = [0.0] * m, [0.0] * m
     lo_next = hi_next = 0.0
     for i in range(m - 2, -1, -1):
-        a1, a2 = up_hi[i], up_lo[i]
-        top = min(hi_cap[i], min([hi_next * p + lo_next * q + b for p, q, b in zip(a1, a2, up_b[i])]))
-        bottom = max(lo_cap[i], max([lo_next * p + hi_next * q + b for p, q, b in zip(a1, a2, dn_b[i])]))
+        a = pos_slope[i]
+        top = min(hi_cap[i], min([hi_next * p + b for p, b in zip(a, pos_brake[i])]))
+        if has_neg[i]:
+            c = neg_slope[i]
+            top = min(top, min([lo_next * p + b for p, b in zip(c, neg_push[i])]))
+            bottom = max(lo_cap[i], max([lo_next * p + b for p, b in zip(a, pos_push[i])]),
+                         max([hi_next * p + b for p, b in zip(c, neg_brake[i])]))
+        elif lo_next == 0.0:
+            bottom = bottom_at_rest[i]
+        else:
+            bottom = max(lo_cap[i], max([lo_next * p + b for p, b in zip(a, pos_push[i])]))
         if top < bottom or top < 0.0:
             return None
         lo[i], hi[i] = lo_next, hi_next = bottom, top
