@@ -183,7 +183,19 @@ def execution_summary(verdicts: list, index=None) -> dict:
 
 # ------------------------------------------------------------------ clearance
 
+PROPAGATION_SLACK_M = 1e-7  # rounding of the motion bound (squared-norm differences), taken off the bound
 SPHERES_PER_GEOMETRY = 4  # bounding spheres per collision mesh (triangle clusters); boxes get one
+
+
+def _convex_hull(geometry):
+    """The convex hull of a mesh (coal Convex, by qhull), or the shape itself when it is convex."""
+    import coal
+
+    if not (hasattr(geometry, "num_tris") and geometry.num_tris > 0):
+        return geometry
+    verts = coal.StdVec_Vec3s()
+    verts.extend(np.array(geometry.vertices(), dtype=float))
+    return coal.Convex.convexHull(verts, False, "Qt")
 
 
 def _covering_spheres(geometry, placement, k: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -225,6 +237,7 @@ class ClearanceModel:
         geoms = self.panda.collision_model.geometryObjects
         self.ids = [i for i, g in enumerate(geoms) if not g.name.startswith(BASE_LINK_PREFIX)]
         self.shapes = [geoms[i].geometry for i in self.ids]
+        self.hulls = [_convex_hull(geoms[i].geometry) for i in self.ids]  # contain the meshes: a lower bound
         self.parent = np.array([geoms[i].parentJoint for i in self.ids])
         self.local = [geoms[i].placement for i in self.ids]
         rng = np.random.default_rng(0)
@@ -294,11 +307,13 @@ def _box_arrays(obstacles: tuple[Box, ...]):
 
 def min_clearance(obstacles: list[Box], q: np.ndarray, model: ClearanceModel | None = None) -> float:
     """Smallest distance (m) from the robot to any box along the densified path q (N, 7); inf without
-    obstacles. Exact coal distances on the collision geometry, where a lower bound says they can matter:
+    obstacles. Exact coal distances on the collision geometry, where lower bounds say they can matter:
     pairs (configuration, robot geometry, box) are taken in order of their covering spheres' distance
-    to the box, and every exact distance also bounds the same pair at the other configurations (it
-    shrinks by at most how far the geometry moves between them); a pair whose bound is at least the
-    smallest distance found is skipped, and the walk stops once the sphere bounds are."""
+    to the box; a pair's distance to the geometry's convex hull (GJK, less its tolerance) comes first,
+    the mesh's only when the hull's is below the smallest distance found. Every distance taken also
+    bounds the same pair at the other configurations (less how far the geometry moves between them);
+    a pair whose bound is at least the smallest distance found is skipped, and the walk stops once the
+    sphere bounds are."""
     import coal
 
     if not obstacles:
@@ -308,9 +323,9 @@ def min_clearance(obstacles: list[Box], q: np.ndarray, model: ClearanceModel | N
     shapes, placements, box_rot, box_center, box_half = _box_arrays(tuple(obstacles))
     qs = densify(np.asarray(q, dtype=float))
     rot, trans = model.joint_frames(qs)
-    centers = trans[:, model.sphere_joint] + np.einsum("msij,sj->msi", rot[:, model.sphere_joint], model.sphere_center)
+    centers = trans[:, model.sphere_joint] + (rot[:, model.sphere_joint] @ model.sphere_center[:, :, None])[..., 0]
     rel = centers[:, :, None, :] - box_center[None, None]  # (M, S, K, 3)
-    local = np.einsum("mski,kij->mskj", rel, box_rot)  # R^T (p - c)
+    local = (rel[..., None, :] @ box_rot)[..., 0, :]  # R^T (p - c), as a row vector times R
     outside = np.linalg.norm(np.maximum(np.abs(local) - box_half, 0.0), axis=-1)
     sphere_bound = outside - model.sphere_radius[None, :, None]  # (M, S, K)
     # (M, G, K): lower bound on each pair's distance, the nearest of the geometry's spheres (stored in runs)
@@ -321,6 +336,8 @@ def min_clearance(obstacles: list[Box], q: np.ndarray, model: ClearanceModel | N
     request, result = coal.DistanceRequest(), coal.DistanceResult()
     n_geom, n_box = bound.shape[1], bound.shape[2]
     box_tf = [coal.Transform3s(pl.rotation, pl.translation) for pl in placements]
+    rot_flat = rot.reshape(len(qs), -1, 9)
+    origin_sq = (trans**2).sum(axis=-1)
     for idx in order:
         if first_bound[idx] >= best:
             break
@@ -330,15 +347,18 @@ def min_clearance(obstacles: list[Box], q: np.ndarray, model: ClearanceModel | N
             continue
         j = model.parent[g]
         oMg = pin.SE3(rot[m, j], trans[m, j]) * model.local[g]
-        result.clear()
-        d = float(coal.distance(model.shapes[g], coal.Transform3s(oMg.rotation, oMg.translation), shapes[k], box_tf[k],
-                                request, result))
-        best = min(best, d)
+        tf = coal.Transform3s(oMg.rotation, oMg.translation)
+        result.clear()  # the convex hull first: GJK on it is cheaper than the mesh's BVH, and never farther
+        d = float(coal.distance(model.hulls[g], tf, shapes[k], box_tf[k], request, result)) - request.gjk_tolerance
+        if d < best:
+            result.clear()
+            d = float(coal.distance(model.shapes[g], tf, shapes[k], box_tf[k], request, result))
+            best = min(best, d)
         # every point of geometry g lies within reach[g] of joint j's origin: between configurations it
         # moves at most |o' - o| + |R' - R| reach, with |R' - R| (spectral) = sqrt(3 - trace(R^T R'))
-        turn = np.sqrt(np.maximum(3.0 - np.einsum("mab,ab->m", rot[:, j], rot[m, j]), 0.0))
-        moved = np.linalg.norm(trans[:, j] - trans[m, j], axis=1) + turn * model.reach[g]
-        np.maximum(bound[:, g, k], d - moved - 1e-9, out=bound[:, g, k])
+        turn = np.sqrt(np.maximum(3.0 - rot_flat[:, j] @ rot_flat[m, j], 0.0))
+        shift = np.sqrt(np.maximum(origin_sq[:, j] + origin_sq[m, j] - 2.0 * (trans[:, j] @ trans[m, j]), 0.0))
+        np.maximum(bound[:, g, k], d - shift - turn * model.reach[g] - PROPAGATION_SLACK_M, out=bound[:, g, k])
     return best
 
 
