@@ -67,7 +67,7 @@ class TimeOptimalConfig:
     attempts: timings tried (the first at `limit_scale`, then backed off) before giving up.
     """
 
-    gridpoints: int = 100
+    gridpoints: int = 80
     fine_points: int = 3
     smoothing_widths: tuple[float, float] = (1.0, 1.0)
     jerk_fraction: float = 0.5
