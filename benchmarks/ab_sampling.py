@@ -7,7 +7,8 @@ this one, on each task), from the same seeds, on the shipped models.
 
 The base revision's module is loaded as it was; everything it imports (the core, the validator) is
 this checkout's, so the comparison isolates the sampler. Prints, per payload, each side's median
-planning time over all tasks and over the solved ones and its solved count, on how many tasks the
+planning time over all tasks and over the solved ones, its solved count, how many of its solved rows
+are executable at 1 kHz (SPEC 8) and their median duration, on how many tasks the
 two had the same outcome and candidate count, and the largest difference of their trajectories'
 positions and durations where both returned one. With --gap-ms the process sleeps that long before
 every plan (cold starts, as in `try_profile.py`). torch runs with one intra-op thread.
@@ -60,6 +61,7 @@ def main() -> None:
     args = ap.parse_args()
     import torch
 
+    from pipeline.core.execution import check_executable
     from pipeline.core.tasks import load_tasks
     from pipeline.core.validity import Validator
     from pipeline.diffusion import sampling
@@ -89,8 +91,12 @@ def main() -> None:
         for name, r in rows.items():
             ms = np.array([x["plan_time_s"] for x in r]) * 1e3
             ok = np.array([x["success"] for x in r], dtype=bool)
+            solved = [(x, task) for x, task in zip(r, tasks) if x["success"]]
             res[name] = {"median_ms": round(float(np.median(ms)), 2), "solved": int(ok.sum()),
-                         "median_solved_ms": round(float(np.median(ms[ok])), 2) if ok.any() else None}
+                         "median_solved_ms": round(float(np.median(ms[ok])), 2) if ok.any() else None,
+                         "executable": sum(check_executable(task, x["t"], x["q"], x["qd"], x["qdd"]).executable
+                                           for x, task in solved),
+                         "median_duration_s": round(float(np.median([x["t"][-1] for x, _ in solved])), 3) if solved else None}
         pairs = list(zip(rows["base"], rows["this"]))
         both = [(a, b) for a, b in pairs if a["q"] is not None and b["q"] is not None and a["q"].shape == b["q"].shape]
         res["same_outcome_and_candidates"] = sum(a["success"] == b["success"] and a["info"] == b["info"] for a, b in pairs)

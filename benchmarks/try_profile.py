@@ -7,8 +7,8 @@ per task, its own calls timed (wall clock, medians over the tasks and repeats).
 Parts: the endpoint payload check, the network pass, the whole denoising call (pass + diffusers' DDIM
 step + inpainting + noise), the projection with its re-derivation (one matrix product), later
 re-derivations (paths clipped at a joint limit, repaired paths), the repair check (and repair), the collision screen
-and the time scaling of the candidate, and the validator's own work on it (its collision check is
-then remembered); `total` is the runner's plan_time_s. Medians per call over all tasks, and the
+and the time scaling of the candidate, the validator's own work on it (its collision check is
+then remembered) and the SPEC 8 execution check of a valid candidate; `total` is the runner's plan_time_s. Medians per call over all tasks, and the
 parts summed per task over the tasks whose first sample was valid (`first valid: ...`), which set
 the median planning time. torch runs with one intra-op thread; run it on an otherwise idle machine.
 
@@ -40,6 +40,7 @@ def main() -> None:
 
     import pipeline.core.validity as validity
     import pipeline.diffusion.sampling as sampling
+    import pipeline.refine.executable as executable
     import pipeline.refine.limits as limits
     import pipeline.refine.refine as refine
     import pipeline.refine.repair as repair
@@ -82,6 +83,7 @@ def main() -> None:
         timed(module, "rederived", "later re-derivations")
     timed(refine, "repaired_profiles", "repair check")
     timed(planner.validator, "_check", "validation")
+    timed(executable, "check_executable", "execution check")
     validator = validity.Validator(planner.dynamics)
     tasks = [t.with_payload(args.payload) for t in load_tasks(args.tasks)[: args.n]]
     run_task(planner, tasks[0], validator)

@@ -339,6 +339,10 @@ def test_planned_trajectories_are_validated(overfit):
     out = planner.plan(task, time.perf_counter() + 20)
     assert out.trajectory is not None, out.failure
     assert Validator().check(task, out.trajectory.t, out.trajectory.q, out.trajectory.qd, out.trajectory.qdd).valid
+    from pipeline.core.execution import check_executable
+
+    verdict = check_executable(task, out.trajectory.t, out.trajectory.q, out.trajectory.qd, out.trajectory.qdd)
+    assert verdict.executable, verdict.reason  # accepted only when executable at 1 kHz (SPEC 8)
     heavy = planner.plan(task.with_payload(40.0), time.perf_counter() + 20)  # beyond any static capacity
     assert heavy.trajectory is None and "static torque" in heavy.failure and heavy.info["candidates"] == 0
 

@@ -136,6 +136,42 @@ def test_time_optimal_timing_hook_gives_valid_executable_and_shorter_trajectorie
     assert validator.check(task, slow.t, slow.q, slow.qd, slow.qdd).valid
 
 
+def test_a_valid_candidate_that_is_not_executable_is_slowed_down_until_it_is(spec_tasks, validator):
+    """SPEC 8 at 1 kHz between the samples: a straight path of 8 states timed at the limits is SPEC 6
+    valid but its command stream's velocity breaks the limit between samples. `accept` returns it
+    slowed down uniformly (same positions, longer), valid and executable; with `require_executable`
+    off, as it was. An invalid candidate is dropped with its SPEC 6 reason."""
+    from pipeline.core.execution import check_executable
+
+    task = spec_tasks["h424242-0003"]
+    refiner = Refiner(RefineConfig(), validator.dynamics)
+    (fast,) = refiner.refine(task, straight(task, 8))
+    assert validator.check(task, fast.t, fast.q, fast.qd, fast.qdd).valid
+    before = check_executable(task, fast.t, fast.q, fast.qd, fast.qdd, validator.dynamics)
+    assert not before.executable and "velocity" in before.reason
+    accepted = refiner.accept(task, fast)
+    assert isinstance(accepted, Trajectory), accepted
+    assert accepted.t[-1] > fast.t[-1] and np.array_equal(accepted.q, fast.q)
+    assert check_executable(task, accepted.t, accepted.q, accepted.qd, accepted.qdd, validator.dynamics).executable
+    assert validator.check(task, accepted.t, accepted.q, accepted.qd, accepted.qdd).valid
+    assert Refiner(RefineConfig(require_executable=False), validator.dynamics).accept(task, fast) is fast
+    too_fast = Trajectory(fast.t / 2.0, fast.q, fast.qd * 2.0, fast.qdd * 4.0)
+    assert refiner.accept(task, too_fast).startswith("SPEC 6.")
+
+
+def test_slowdown_factor_follows_each_limit_and_gives_up_on_positions():
+    from pipeline.core.execution import ExecutionVerdict
+    from pipeline.refine.executable import slowdown_factor
+
+    inside = {"position": -0.1, "velocity": 0.5, "acceleration": 0.9, "jerk": 0.3, "torque": 0.7}
+    assert slowdown_factor(ExecutionVerdict(True, "", inside)) == 1.0
+    assert slowdown_factor(ExecutionVerdict(False, "v", {**inside, "velocity": 1.5})) == pytest.approx(1.5)
+    assert slowdown_factor(ExecutionVerdict(False, "a", {**inside, "acceleration": 2.25})) == pytest.approx(1.5)
+    assert slowdown_factor(ExecutionVerdict(False, "j", {**inside, "jerk": 8.0}), margin=1.0) == pytest.approx(2.0)
+    assert slowdown_factor(ExecutionVerdict(False, "j", {**inside, "jerk": 8.0}), margin=1.331) == pytest.approx(2.2)
+    assert slowdown_factor(ExecutionVerdict(False, "p", {**inside, "position": 1e-3})) == float("inf")
+
+
 def test_bad_shapes_and_settings_give_a_clear_value_error(spec_tasks, refiner):
     task = spec_tasks["h424242-0000"]
     line = straight(task)

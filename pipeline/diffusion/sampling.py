@@ -2,11 +2,12 @@
 (trailing timestep spacing), inpainting of start and goal, joint-limit clamping and collision guidance;
 then the samples go through the refinement chain (`pipeline.refine.Refiner`: projection, limit passes,
 static-torque repair, collision screen and, in the batches, covariant collision avoidance, timing at
-the payload) and every candidate is validated: sample -> refine -> validate.
+the payload) and every candidate is validated (SPEC 6) and checked for execution at 1 kHz (SPEC 8),
+slowed down uniformly where that makes it executable: sample -> refine -> validate.
 
 `DiffusionPlanner.plan` escalates, cheapest first: single-sample unguided tries with few steps (through
 the checkpoint's sibling network that predicts the clean trajectory, `<name>-x0.pt`, when there is one),
-then guided best-of-K batches; every candidate is validated and the first valid one returned. The
+then guided best-of-K batches; every candidate is validated and the first valid, executable one returned. The
 first tries' default schedule is a single DDIM step to alpha_bar = 1, whose update is the clipped x0
 prediction: the planner confirms that against diffusers' own step when it is built, then applies it
 directly (`_single_step_is_clipped_x0`).
@@ -28,7 +29,6 @@ from pipeline.core.dynamics import PayloadDynamics
 from pipeline.core.robot import Q_MAX, Q_MIN
 from pipeline.core.spheres import TorchPanda, boxes_tensor, collision_cost
 from pipeline.core.tasks import Task
-from pipeline.core.validity import Validator
 from pipeline.diffusion.checkpoint import load_checkpoint
 from pipeline.diffusion.encodings import base_encoding, inference_encoding, normalize, scene_features
 from pipeline.planners.base import PlanOutcome, Planner, endpoint_payload_failure
@@ -142,7 +142,6 @@ class DiffusionPlanner(Planner):
                                        **self._starting_at(self.cfg.first_start_step, self.cfg.n_first_steps)})
         self.first_scheduler.set_timesteps(self.cfg.n_first_steps)
         self.dynamics = PayloadDynamics()
-        self.validator = Validator(self.dynamics)
         self.torch_panda = TorchPanda(torch.float32)
         self._torch_dyn = None
         self.generator = torch.Generator().manual_seed(self.cfg.seed)
@@ -158,6 +157,7 @@ class DiffusionPlanner(Planner):
         # typical magnitudes of q, q', q'' for the projection weights
         self._scales = tuple(float(np.mean(0.5 * (hi[a:b] - lo[a:b]))) for a, b in ((0, 7), (7, 14), (14, 21)))
         self.refiner = Refiner(replace(self.cfg.refine, profile_scales=self._scales), self.dynamics)
+        self.validator = self.refiner.validator  # SPEC 6, the refiner's own acceptance check
 
     def _single_step_is_clipped_x0(self, scheduler) -> bool:
         """True when `scheduler`'s schedule is one DDIM step from a network that predicts x0, ending
@@ -349,13 +349,10 @@ class DiffusionPlanner(Planner):
             raw = self._denoise(task, size, guide, is_first, conditioning)
             candidates = self.refiner.refine(task, raw[..., :7], raw[..., 7:14], raw[..., 14:21],
                                              sampled_durations(raw), avoid_until=None if is_first else deadline)
-            for traj in candidates:
+            for candidate in candidates:
                 tried += 1
-                if isinstance(traj, str):
-                    last = traj
-                    continue
-                verdict = self.validator.check(task, traj.t, traj.q, traj.qd, traj.qdd)
-                if verdict.valid:
-                    return PlanOutcome(traj, "", {"candidates": tried})
-                last = f"SPEC 6.{verdict.condition}: {verdict.reason}"
+                accepted = candidate if isinstance(candidate, str) else self.refiner.accept(task, candidate)
+                if not isinstance(accepted, str):  # valid, and executable at 1 kHz
+                    return PlanOutcome(accepted, "", {"candidates": tried})
+                last = accepted
         return PlanOutcome(None, f"no valid sample of {tried} ({last})", {"candidates": tried})

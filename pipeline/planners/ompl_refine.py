@@ -4,8 +4,9 @@ adds over a classical path refined the same way.
 
 Each attempt plans a collision-free path (`pipeline.plan.plan_path`), resamples it by arc length to
 the refiner's N states along a rest-to-rest time law, refines it (derivatives re-derived from the
-positions, static-torque repair, collision screen, timing as short as the limits allow) and
-validates it; attempts repeat within the time budget, as the OMPL + TOPP-RA baselines do.
+positions, static-torque repair, collision screen, timing as short as the limits allow) and accepts
+it when valid and executable at 1 kHz (`Refiner.accept`); attempts repeat within the time budget, as
+the OMPL + TOPP-RA baselines do.
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ import numpy as np
 from pipeline.core.dynamics import PayloadDynamics
 from pipeline.core.scene import arc_length_knots
 from pipeline.core.tasks import Task
-from pipeline.core.validity import Validator
 from pipeline.plan import PlannerConfig, plan_path
 from pipeline.planners.base import PlanOutcome, Planner, endpoint_payload_failure
 from pipeline.refine import RefineConfig, Refiner
@@ -69,7 +69,6 @@ class OmplRefine(Planner):
         self.time_budget_s = time_budget_s
         self.config = config or OmplRefineConfig()
         self.dynamics = PayloadDynamics()
-        self.validator = Validator(self.dynamics)
         self.refiner = Refiner(self.config.refine, self.dynamics)
 
     def plan(self, task: Task, deadline: float) -> PlanOutcome:
@@ -92,10 +91,7 @@ class OmplRefine(Planner):
                 last = "plan: the path has no length"
                 continue
             for candidate in self.refiner.refine(task, q[None]):
-                if isinstance(candidate, str):
-                    last = candidate
-                    continue
-                verdict = self.validator.check(task, candidate.t, candidate.q, candidate.qd, candidate.qdd)
-                if verdict.valid:
-                    return PlanOutcome(candidate, "", {"attempts": attempt})
-                last = f"SPEC 6.{verdict.condition}: {verdict.reason}"
+                accepted = candidate if isinstance(candidate, str) else self.refiner.accept(task, candidate)
+                if not isinstance(accepted, str):  # valid, and executable at 1 kHz
+                    return PlanOutcome(accepted, "", {"attempts": attempt})
+                last = accepted

@@ -1,5 +1,5 @@
 """The refinement chain's settings: one documented dataclass for every stage (projection and limit
-passes, static-torque repair, collision screen and avoidance, timing)."""
+passes, static-torque repair, collision screen and avoidance, timing, acceptance)."""
 
 from __future__ import annotations
 
@@ -46,6 +46,11 @@ class RefineConfig:
     limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
     time_scaling_rounds: int = 3  # grid rounds of the uniform scaling's search (each 8x finer): durations at
     # most 0.2% above the shortest (6 rounds: 4e-6), 0.06 ms a 9 kg try sooner
+    # -- acceptance (`executable.py`, `Refiner.accept`)
+    require_executable: bool = True  # accept a SPEC 6 valid candidate only when it is also executable at
+    # 1 kHz (SPEC 8, `core.execution.check_executable`); else slow it down uniformly and check again
+    execution_rounds: int = 3  # uniform slow-downs of a valid, non-executable candidate before it is dropped
+    execution_margin: float = 1.02  # each slow-down this much beyond what the worst limit ratio asks
 
     def __post_init__(self) -> None:
         weights = np.asarray(self.repair_joint_weights, dtype=float)
@@ -55,10 +60,12 @@ class RefineConfig:
             raise ValueError(f"timing must be one of {list(TIMINGS)}, got {self.timing!r}")
         if len(self.profile_scales) != 3 or not all(s > 0 for s in self.profile_scales):
             raise ValueError(f"profile_scales must be 3 positive numbers, got {self.profile_scales!r}")
-        for name in ("limit_passes", "repair_steps", "avoid_steps", "time_scaling_rounds"):
+        for name in ("limit_passes", "repair_steps", "avoid_steps", "time_scaling_rounds", "execution_rounds"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.avoid_check_every < 1:
             raise ValueError(f"avoid_check_every must be >= 1, got {self.avoid_check_every}")
+        if not self.execution_margin >= 1.0:
+            raise ValueError(f"execution_margin must be >= 1, got {self.execution_margin}")
         if not 0 < self.limit_scale <= 1:
             raise ValueError(f"limit_scale must be in (0, 1], got {self.limit_scale}")

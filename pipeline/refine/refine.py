@@ -9,6 +9,9 @@ normalized time (positions, optionally with the sampler's own velocities and acc
    covariant collision avoidance of the colliding ones (`avoid.py`);
 4. the timing at the target payload (`timing.py`): uniform by default, or time-optimal.
 
+`Refiner.accept` then decides on a candidate: SPEC 6 valid and executable at 1 kHz (SPEC 8), slowed
+down uniformly where that makes it executable (`executable.py`).
+
 Stages 1 and 2 run on the whole batch at once; each candidate is screened and timed only when the
 caller reaches it, so a planner that takes the first valid candidate pays for one.
 """
@@ -23,10 +26,11 @@ import torch
 from pipeline.core.dynamics import PayloadDynamics
 from pipeline.core.spheres import TorchPanda
 from pipeline.core.tasks import Task
-from pipeline.core.validity import first_collision
+from pipeline.core.validity import Validator, first_collision
 from pipeline.planners.base import Trajectory
 from pipeline.refine.avoid import avoid_collisions
 from pipeline.refine.config import RefineConfig
+from pipeline.refine.executable import executable_candidate
 from pipeline.refine.limits import constrained_profiles
 from pipeline.refine.repair import repaired_profiles
 from pipeline.refine.timing import optimal_timing, uniform_timing
@@ -52,6 +56,7 @@ class Refiner:
     def __init__(self, config: RefineConfig | None = None, dynamics: PayloadDynamics | None = None):
         self.config = config or RefineConfig()
         self.dynamics = dynamics or PayloadDynamics()
+        self.validator = Validator(self.dynamics)
         self._repair_metric = np.asarray(self.config.repair_joint_weights, dtype=float)
         self.sphere_model = TorchPanda(torch.float32)  # the differentiable Panda the avoidance descends on
 
@@ -85,6 +90,18 @@ class Refiner:
         if avoid_until is None or not cfg.avoid_steps or not len(task.obstacles):
             return (self._timed(task, q[i], dq[i], ddq[i], durations[i]) for i in range(len(q)))
         return self._avoiding(task, q, dq, ddq, durations, avoid_until)
+
+    def accept(self, task: Task, candidate: Trajectory) -> Trajectory | str:
+        """The candidate as it will be returned, when it is SPEC 6 valid and (with
+        `config.require_executable`) executable at 1 kHz, slowed down uniformly where that makes it so
+        (`executable.executable_candidate`); otherwise the reason it is dropped, naming the SPEC section."""
+        verdict = self.validator.check(task, candidate.t, candidate.q, candidate.qd, candidate.qdd)
+        if not verdict.valid:
+            return f"SPEC 6.{verdict.condition}: {verdict.reason}"
+        if not self.config.require_executable:
+            return candidate
+        return executable_candidate(task, candidate, self.dynamics, self.validator, self.config.execution_rounds,
+                                    self.config.execution_margin)
 
     def _avoiding(self, task: Task, q, dq, ddq, durations, deadline: float) -> Iterator[Trajectory | str]:
         """The candidates whose path is free first, then, only when none of them was taken, the
