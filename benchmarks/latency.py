@@ -101,6 +101,8 @@ def main() -> None:
             "first round one batch of 2": (args.checkpoint[0], SamplerConfig(first_batch=2, first_tries=1)),
             "no collision screening before timing": (args.checkpoint[0], SamplerConfig(refine=RefineConfig(screen_collisions=False))),
             "no collision avoidance in the batches": (args.checkpoint[0], SamplerConfig(refine=RefineConfig(avoid_steps=0))),
+            "valid only (no SPEC 8 execution check before accepting)":
+                (args.checkpoint[0], SamplerConfig(refine=RefineConfig(require_executable=False))),
             "oneDNN convolutions": (args.checkpoint[0], SamplerConfig(mkldnn=True)),
             "first tries through the checkpoint's own network (no -x0 sibling)":
                 (args.checkpoint[0], SamplerConfig(first_checkpoint="")),
