@@ -4,6 +4,10 @@ The network predicts the noise (`prediction: epsilon`, the paper's) or the clean
 (`sample`) from the noised trajectory, with diffusers' DDPMScheduler adding the noise; AdamW, cosine
 schedule with warm-up, EMA weights (diffusers' EMAModel). The checkpoint holds the EMA weights, the
 model config, the normalization and the training record; loss curves go to a CSV that DVC plots.
+Each batch's conditioning comes from `conditioning.build_conditioning`, the planner's own builder
+(with `scene_encoder: set`, the set encoder trains with the U-Net). `device` picks CPU or CUDA; the
+random draws (rows, noise, timesteps, payload codes) are made on the CPU either way, and the checkpoint
+is written from CPU tensors.
 """
 
 from __future__ import annotations
@@ -20,9 +24,24 @@ import torch
 
 from pipeline.core.tasks import write_atomic
 from pipeline.diffusion.checkpoint import save_checkpoint
+from pipeline.diffusion.conditioning import SCENE_ENCODERS, build_conditioning, network_conditioning
 from pipeline.diffusion.data import TrajectoryDataset, load_arrays
 from pipeline.diffusion.encodings import ENCODINGS, base_encoding, cond_dim, normalize, training_encoding
 from pipeline.diffusion.model import PREDICTIONS, ConditionalUnet1D, DiffusionConfig, count_parameters
+
+
+DEVICES = ("auto", "cpu", "cuda")
+
+
+def resolve_device(name: str) -> torch.device:
+    """The torch device of TrainConfig.device: "auto" is CUDA when torch sees a GPU, else the CPU."""
+    if name not in DEVICES:
+        raise ValueError(f"train: device must be one of {DEVICES}, got {name!r}")
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("train: device 'cuda' requested, but torch sees no CUDA GPU (use --device cpu or auto)")
+    return torch.device(name)
 
 
 @dataclass
@@ -43,11 +62,24 @@ class TrainConfig:
     prediction: str = "epsilon"  # DiffusionConfig.prediction: "epsilon" (the noise, the paper's) or "sample" (x0)
     endpoint_cond: bool = True
     obstacle_cond: bool = False  # condition on the scene's boxes as well (needs endpoint_cond)
+    scene_encoder: str = "none"  # DiffusionConfig.scene_encoder: "set" = the whole box set through the set encoder
+    scene_dim: int = 32  # DiffusionConfig.scene_dim (the scene embedding's width)
+    scene_hidden: int = 64  # DiffusionConfig.scene_hidden (the per-box MLP's width)
+    max_boxes: int | None = None  # boxes per row in the box sets (the nearest the base); None = all
     threads: int = 1  # one intra-op thread: oversubscribed OpenMP threads slow training by 10x or more here
+    device: str = "auto"  # "auto" (CUDA when available), "cpu" or "cuda"
 
     def __post_init__(self):
         if self.prediction not in PREDICTIONS:
             raise ValueError(f"train: prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
+        if self.scene_encoder not in SCENE_ENCODERS:
+            raise ValueError(f"train: scene_encoder must be one of {SCENE_ENCODERS}, got {self.scene_encoder!r}")
+        if self.device not in DEVICES:
+            raise ValueError(f"train: device must be one of {DEVICES}, got {self.device!r}")
+        if self.max_boxes is not None and self.max_boxes < 0:
+            raise ValueError(f"train: max_boxes must be non-negative or null, got {self.max_boxes!r}")
+        if self.scene_dim < 1 or self.scene_hidden < 1:
+            raise ValueError("train: scene_dim and scene_hidden must be positive")
 
     @classmethod
     def from_dict(cls, raw: dict) -> "TrainConfig":
@@ -73,8 +105,18 @@ def split_rows(rng: np.random.Generator, n: int, val_fraction: float) -> tuple[n
 
 def make_cond(encoding: str, labels: torch.Tensor, ends: torch.Tensor, rng: np.random.Generator,
               endpoint_cond: bool) -> torch.Tensor:
+    """The conditioning of a network without a set encoder from precomputed ends (TrajectoryDataset.ends)."""
     enc = torch.from_numpy(normalize(training_encoding(encoding, labels.numpy(), rng)).astype(np.float32))
     return torch.cat([enc, ends], dim=-1) if endpoint_cond else enc
+
+
+def batch_conditioning(model: ConditionalUnet1D, data: TrajectoryDataset, rows: np.ndarray, labels: np.ndarray,
+                       rng: np.random.Generator) -> torch.Tensor:
+    """The cond of `rows` (on the model's device): payload codes drawn for their labels (p ~ U(0, m_i),
+    `encodings.training_encoding`), then `build_conditioning` and `network_conditioning`, as in planning."""
+    code = normalize(training_encoding(model.cfg.encoding, labels, rng)).astype(np.float32)
+    return network_conditioning(model, *build_conditioning(model.cfg, data.normalizer, code, data.start[rows],
+                                                           data.goal[rows], data.scene_rows[rows]))
 
 
 def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_csv: Path | None = None,
@@ -85,10 +127,11 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
     from tqdm import tqdm
 
     encoding = base_encoding(encoding)
+    device = resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
     rng = np.random.default_rng(cfg.seed)
-    arrays = load_arrays(dataset_dir)
+    arrays = load_arrays(dataset_dir, max_boxes=cfg.max_boxes)
     n = len(arrays["t"])
     val_idx, train_idx = split_rows(rng, n, cfg.val_fraction)
     if cfg.obstacle_cond and not cfg.endpoint_cond:
@@ -96,10 +139,11 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
     full = TrajectoryDataset(arrays, obstacle_cond=cfg.obstacle_cond)
     model_cfg = DiffusionConfig(horizon=full.x.shape[1], channels=full.x.shape[2], encoding=encoding,
                                 payload_dim=cond_dim(encoding), endpoint_cond=cfg.endpoint_cond,
-                                obstacle_cond=cfg.obstacle_cond,
+                                obstacle_cond=cfg.obstacle_cond, scene_encoder=cfg.scene_encoder,
+                                scene_dim=cfg.scene_dim, scene_hidden=cfg.scene_hidden,
                                 down_dims=cfg.down_dims, blocks=cfg.blocks, film=cfg.film, top_skip=cfg.top_skip,
                                 prediction=cfg.prediction)
-    model = ConditionalUnet1D(model_cfg)
+    model = ConditionalUnet1D(model_cfg).to(device)
     scheduler = DDPMScheduler(num_train_timesteps=model_cfg.num_train_timesteps, beta_schedule=model_cfg.beta_schedule,
                               prediction_type=model_cfg.prediction, clip_sample=True)
     target_noise = cfg.prediction == "epsilon"
@@ -107,16 +151,20 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
     lr_sched = get_cosine_schedule_with_warmup(opt, cfg.warmup_steps, cfg.steps)
     ema = EMAModel(model.parameters(), decay=cfg.ema_max_decay, use_ema_warmup=True, power=0.75)
 
-    x_all, ends_all, label_all = full.x, full.ends, full.label
-    xv, ev, lv = x_all[val_idx], ends_all[val_idx], label_all[val_idx]
+    x_all, label_all = full.x.to(device), full.label.numpy()
+    xv = x_all[torch.from_numpy(val_idx).to(device)]
     val_rng = np.random.default_rng(cfg.seed + 1)
-    val_cond = make_cond(encoding, lv, ev, val_rng, cfg.endpoint_cond)
-    val_noise = torch.randn(xv.shape, generator=torch.Generator().manual_seed(cfg.seed + 2))
-    val_t = torch.randint(0, model_cfg.num_train_timesteps, (len(xv),), generator=torch.Generator().manual_seed(cfg.seed + 3))
+    val_code = normalize(training_encoding(encoding, label_all[val_idx], val_rng)).astype(np.float32)
+    val_inputs = build_conditioning(model_cfg, full.normalizer, val_code, full.start[val_idx], full.goal[val_idx],
+                                    full.scene_rows[val_idx])
+    val_noise = torch.randn(xv.shape, generator=torch.Generator().manual_seed(cfg.seed + 2)).to(device)
+    val_t = torch.randint(0, model_cfg.num_train_timesteps, (len(xv),),
+                          generator=torch.Generator().manual_seed(cfg.seed + 3)).to(device)
 
     def val_loss() -> float:
         model.eval()
         with torch.no_grad():
+            val_cond = network_conditioning(model, *val_inputs)  # the set encoder's current weights
             pred = model(scheduler.add_noise(xv, val_noise, val_t), val_t, val_cond)
             loss = torch.nn.functional.mse_loss(pred, val_noise if target_noise else xv).item()
         model.train()
@@ -127,11 +175,11 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
     bar = tqdm(range(1, cfg.steps + 1), desc=f"train {encoding}", unit="step", disable=not progress)
     running, window = None, []
     for step in bar:
-        idx = torch.from_numpy(rng.choice(train_idx, size=cfg.batch_size))
-        x0, ends, labels = x_all[idx], ends_all[idx], label_all[idx]
-        cond = make_cond(encoding, labels, ends, rng, cfg.endpoint_cond)
-        noise = torch.randn(x0.shape, generator=gen)
-        timesteps = torch.randint(0, model_cfg.num_train_timesteps, (cfg.batch_size,), generator=gen)
+        rows = rng.choice(train_idx, size=cfg.batch_size)
+        x0 = x_all[torch.from_numpy(rows).to(device)]
+        cond = batch_conditioning(model, full, rows, label_all[rows], rng)
+        noise = torch.randn(x0.shape, generator=gen).to(device)
+        timesteps = torch.randint(0, model_cfg.num_train_timesteps, (cfg.batch_size,), generator=gen).to(device)
         pred = model(scheduler.add_noise(x0, noise, timesteps), timesteps, cond)
         loss = torch.nn.functional.mse_loss(pred, noise if target_noise else x0)
         opt.zero_grad(set_to_none=True)
@@ -149,10 +197,12 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
     bar.close()
     wall = time.perf_counter() - t0
     ema.copy_to(model.parameters())
+    final_val = val_loss()
+    model.cpu()
     record = {"encoding": encoding, "dataset": str(dataset_dir), "train_rows": len(train_idx), "val_rows": len(val_idx),
               "steps": cfg.steps, "batch_size": cfg.batch_size, "epochs": round(cfg.steps * cfg.batch_size / len(train_idx), 2),
-              "wall_s": round(wall, 1), "params": count_parameters(model), "final_loss": log[-1]["loss"],
-              "final_val_loss_ema": round(val_loss(), 6), "train_config": {k: (list(v) if isinstance(v, tuple) else v)
+              "wall_s": round(wall, 1), "device": device.type, "params": count_parameters(model), "final_loss": log[-1]["loss"],
+              "final_val_loss_ema": round(final_val, 6), "train_config": {k: (list(v) if isinstance(v, tuple) else v)
                                                                            for k, v in asdict(cfg).items()}}
     save_checkpoint(out, model, model_cfg, full.normalizer, record)
     if loss_csv is not None:
@@ -171,6 +221,7 @@ def register_cli(sub) -> None:
     p.add_argument("--params", default="params.yaml")
     p.add_argument("--section", default="train", help="params.yaml section with the TrainConfig (default: train)")
     p.add_argument("--steps", type=int, help="override the section's steps")
+    p.add_argument("--device", choices=list(DEVICES), help="override the section's device (auto = CUDA when available)")
     p.add_argument("--out", required=True)
     p.add_argument("--loss-csv")
     p.set_defaults(func=_cmd_train)
@@ -182,6 +233,8 @@ def _cmd_train(args) -> int:
     raw = dict(section(load_params(args.params), args.section, args.params))
     if args.steps is not None:
         raw["steps"] = args.steps
+    if args.device is not None:
+        raw["device"] = args.device
     cfg = TrainConfig.from_dict(raw)
     rec = train(args.encoding, Path(args.data), Path(args.out), cfg, Path(args.loss_csv) if args.loss_csv else None)
     print(json.dumps({k: rec[k] for k in ("encoding", "train_rows", "epochs", "wall_s", "params", "final_val_loss_ema")}))

@@ -1,4 +1,7 @@
-"""Checkpoint = EMA weights (float16) + model config + normalization + training record, one file."""
+"""Checkpoint = EMA weights (float16) + model config + normalization + training record, one file.
+
+The weights are written from CPU tensors whatever device trained them, so a checkpoint loads on a
+CPU-only machine; loading gives the float16 values back as float32, bit for bit."""
 
 from __future__ import annotations
 
@@ -19,7 +22,8 @@ class CheckpointError(ValueError):
 
 
 def save_checkpoint(path: Path, model: ConditionalUnet1D, cfg: DiffusionConfig, normalizer: Normalizer, record: dict) -> None:
-    state = {k: v.detach().to(torch.float16) if v.is_floating_point() else v for k, v in model.state_dict().items()}
+    state = {k: (v.detach().cpu().to(torch.float16) if v.is_floating_point() else v.detach().cpu())
+             for k, v in model.state_dict().items()}
     buf = io.BytesIO()
     torch.save({"format": FORMAT, "config": cfg.to_dict(), "normalizer": normalizer.to_dict(),
                 "record": record, "state_dict": state}, buf)

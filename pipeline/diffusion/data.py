@@ -2,7 +2,8 @@
 
 A row (t, q, qd, qdd) of duration T becomes 22 channels on the same N samples:
 q, q' = qd T, q'' = qdd T^2 (derivatives in tau = t / T) and log T. Arrays are read column-wise
-with pyarrow into one float32 block (no per-row Python lists).
+with pyarrow into one float32 block (no per-row Python lists). Each row's scene (the `obstacles` JSON
+column) becomes a `conditioning.SceneRows` row: its box set, padded with a mask, and the fixed-slot features.
 """
 
 from __future__ import annotations
@@ -30,8 +31,11 @@ def _matrix_column(table, name: str, n: int) -> np.ndarray:
     return flat.reshape(len(col), n, -1)
 
 
-def load_arrays(dataset_dir: str | Path, horizon: int | None = None, verify: bool = True) -> dict:
-    """Read every shard listed in manifest.json (checksums verified) into numpy arrays."""
+def load_arrays(dataset_dir: str | Path, horizon: int | None = None, verify: bool = True,
+                max_boxes: int | None = None) -> dict:
+    """Read every shard listed in manifest.json (checksums verified) into numpy arrays; "scene" (the
+    fixed-slot features) and "scene_rows" (a SceneRows: box sets of at most `max_boxes` boxes) describe
+    the rows' obstacles."""
     dataset_dir = Path(dataset_dir)
     manifest_path = dataset_dir / "manifest.json"
     if not manifest_path.exists():
@@ -62,16 +66,25 @@ def load_arrays(dataset_dir: str | Path, horizon: int | None = None, verify: boo
         "label": table.column("max_payload_kg").to_numpy(),
         "start": table.column("start").combine_chunks().values.to_numpy().reshape(len(table), 7),
         "goal": table.column("goal").combine_chunks().values.to_numpy().reshape(len(table), 7),
-        "scene": _scene_column(table.column("obstacles").to_pylist()),
+        **_scene_columns(table.column("obstacles").to_pylist(), max_boxes),
     }
 
 
-def _scene_column(raw: list[str]) -> np.ndarray:
-    """Obstacles JSON per row -> (B, SCENE_SLOTS * BOX_FEATURES) scene features."""
+def _scene_columns(raw: list[str], max_boxes: int | None) -> dict:
+    """Obstacles JSON per row -> "scene" (B, SCENE_SLOTS * BOX_FEATURES) fixed-slot features (float64)
+    and "scene_rows", the rows' SceneRows. Rows of the same scene share one parse."""
     from pipeline.core.scene import Box
+    from pipeline.diffusion.conditioning import SceneRows
     from pipeline.diffusion.encodings import scene_features
 
-    return np.array([scene_features([Box.from_json(b) for b in json.loads(doc)]) for doc in raw])
+    parsed: dict[str, list[Box]] = {}
+    for doc in raw:
+        if doc not in parsed:
+            parsed[doc] = [Box.from_json(b) for b in json.loads(doc)]
+    rows = [parsed[doc] for doc in raw]
+    scene_rows = SceneRows.from_boxes(rows, max_boxes=max_boxes, slots=False)
+    scene = np.array([scene_features(r) for r in rows]).reshape(len(rows), -1)
+    return {"scene": scene, "scene_rows": SceneRows(scene_rows.box_set, scene_rows.box_mask, scene.astype(np.float32))}
 
 
 def to_channels(t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
@@ -115,7 +128,8 @@ class Normalizer:
 
 class TrajectoryDataset(torch.utils.data.Dataset):
     """Normalized channels (float32), endpoints (and scene features) and labels; payload encodings are
-    drawn per batch."""
+    drawn per batch. `start`, `goal` (radians) and `scene_rows` (padded box sets with masks) are the
+    inputs of `conditioning.build_conditioning`; an item is (x, ends, label, box_set, box_mask)."""
 
     def __init__(self, arrays: dict, normalizer: Normalizer | None = None, obstacle_cond: bool = False):
         x = to_channels(arrays["t"], arrays["q"], arrays["qd"], arrays["qdd"])
@@ -127,9 +141,12 @@ class TrajectoryDataset(torch.utils.data.Dataset):
             ends = np.concatenate([ends, arrays["scene"]], axis=-1)
         self.ends = torch.from_numpy(ends.astype(np.float32))
         self.label = torch.from_numpy(arrays["label"].astype(np.float32))
+        self.start, self.goal = np.asarray(arrays["start"]), np.asarray(arrays["goal"])
+        self.scene_rows = arrays["scene_rows"]
 
     def __len__(self) -> int:
         return len(self.x)
 
     def __getitem__(self, i):
-        return self.x[i], self.ends[i], self.label[i]
+        return (self.x[i], self.ends[i], self.label[i], torch.from_numpy(self.scene_rows.box_set[i]),
+                torch.from_numpy(self.scene_rows.box_mask[i]))
