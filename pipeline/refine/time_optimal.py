@@ -133,15 +133,17 @@ def path_coefficients(q: np.ndarray, payload_kg: float, dynamics: PayloadDynamic
     points, s_knots = knots
     spline = CubicSpline(s_knots, points)
     s = np.linspace(0.0, 1.0, gridpoints)
-    p, dq, ddq = spline(s), spline(s, 1), spline(s, 2)
+    inner = (s[:-1, None] + (s[1] - s[0]) * np.arange(1, fine + 1) / (fine + 1)).ravel()
+    both = np.concatenate([s, inner])
+    p, dq_all, ddq_all = spline(s), spline(both, 1), spline(both, 2)
+    dq, ddq = dq_all[:gridpoints], ddq_all[:gridpoints]
     zero = np.zeros_like(p)
     tau = dynamics.rigid_body_torque(np.vstack([p, p, p]), np.vstack([zero, zero, dq]),
                                      np.vstack([zero, dq, ddq]), payload_kg)
     c = tau[:gridpoints]
-    inner = (s[:-1, None] + (s[1] - s[0]) * np.arange(1, fine + 1) / (fine + 1)).ravel()
     fine_shape = (gridpoints - 1, fine, NDOF)
     return PathCoefficients(spline, s, dq, ddq, tau[gridpoints:2 * gridpoints] - c, tau[2 * gridpoints:] - c, c,
-                            spline(inner, 1).reshape(fine_shape), spline(inner, 2).reshape(fine_shape))
+                            dq_all[gridpoints:].reshape(fine_shape), ddq_all[gridpoints:].reshape(fine_shape))
 
 
 def _fine_kinematic_cap(coef: PathCoefficients, limit_scale: float) -> np.ndarray:
@@ -264,6 +266,23 @@ def _step_rows(u_lo: np.ndarray, d: np.ndarray, u_hi: np.ndarray, ds: float):
     return (np.hstack([u_lo[:-1], lo_next]), np.hstack([d[:-1], d_next]), np.hstack([u_hi[:-1], hi_next]))
 
 
+def _undominated_rows(slope: np.ndarray, offset: np.ndarray, x_top: np.ndarray) -> list[list[tuple[float, float]]]:
+    """Per step i, the rows r of offset_r + slope_r x (M-1, R) that can be the minimum for some x in
+    [0, x_top_i], as (slope, offset) pairs: a row is left out when the row lowest at x = 0 or the one
+    lowest at x = x_top_i lies below it at both ends (and so on the whole interval). The passes then
+    take their minima over one or two rows instead of all."""
+    at_top = offset + slope * x_top[:, None]
+    steps = np.arange(len(offset))
+    keep = np.ones(offset.shape, dtype=bool)
+    for best in (offset.argmin(axis=1), at_top.argmin(axis=1)):
+        below = (offset[steps, best][:, None] <= offset) & (at_top[steps, best][:, None] <= at_top)
+        below[steps, best] = False
+        keep &= ~below
+    pairs = list(zip(slope[keep].tolist(), offset[keep].tolist()))
+    ends = np.cumsum(keep.sum(axis=1)).tolist()
+    return [pairs[a:b] for a, b in zip([0] + ends[:-1], ends)]
+
+
 def _reachable_profile(ds: float, u_lo, d, u_hi, x_lo, x_hi) -> np.ndarray | None:
     """sdot^2 at the M gridpoints of the time-optimal rest-to-rest profile, or None when no profile
     reaches the end. u_lo, d, u_hi (M-1, R) are the step rows (`_step_rows`), [x_lo, x_hi] (M-1,) the
@@ -279,38 +298,37 @@ def _reachable_profile(ds: float, u_lo, d, u_hi, x_lo, x_hi) -> np.ndarray | Non
     brake = -two_ds * u_lo * inv  # the strongest braking row r, divided by its factor
     push = -two_ds * u_hi * inv  # the strongest acceleration row r, divided by its factor
     # upper bounds on x_i: (hi' - 2ds u_lo) / f for f > 0, (lo' - 2ds u_hi) / f for f < 0; lower bounds swapped
-    pos_slope = np.where(pos, inv, 0.0).tolist()
-    pos_brake, pos_push = np.where(pos, brake, _HUGE).tolist(), np.where(pos, push, -_HUGE).tolist()
+    pos_slope = np.where(pos, inv, 0.0)
+    # hi_i+1 lies in [0, x_hi_i+1] (0 at the end): the upper bound is a minimum over few rows there
+    top_rows = _undominated_rows(pos_slope, np.where(pos, brake, _HUGE), np.append(x_hi[1:], 0.0))
+    pos_push = np.where(pos, push, -_HUGE)
     has_neg = neg.any(axis=1).tolist()
-    neg_slope = np.where(neg, inv, 0.0).tolist()
-    neg_brake, neg_push = np.where(neg, brake, -_HUGE).tolist(), np.where(neg, push, _HUGE).tolist()
+    neg_slope, neg_brake, neg_push = np.where(neg, inv, 0.0), np.where(neg, brake, -_HUGE), np.where(neg, push, _HUGE)
     # while the next interval starts at 0 (the usual case), the lower bound needs no row evaluation
-    bottom_at_rest = np.maximum(x_lo, np.where(pos, push, -_HUGE).max(axis=1)).tolist()
+    bottom_at_rest = np.maximum(x_lo, pos_push.max(axis=1)).tolist()
     lo_cap, hi_cap = x_lo.tolist(), x_hi.tolist()
     lo, hi = [0.0] * m, [0.0] * m
     lo_next = hi_next = 0.0
     for i in range(m - 2, -1, -1):
-        a = pos_slope[i]
-        top = min(hi_cap[i], min([hi_next * p + b for p, b in zip(a, pos_brake[i])]))
-        if has_neg[i]:
-            c = neg_slope[i]
-            top = min(top, min([lo_next * p + b for p, b in zip(c, neg_push[i])]))
-            bottom = max(lo_cap[i], max([lo_next * p + b for p, b in zip(a, pos_push[i])]),
-                         max([hi_next * p + b for p, b in zip(c, neg_brake[i])]))
+        top = min(hi_cap[i], min([hi_next * p + b for p, b in top_rows[i]]))
+        if has_neg[i]:  # rows whose braking factor is negative: evaluated in full (rare)
+            top = min(top, float((lo_next * neg_slope[i] + neg_push[i]).min()))
+            bottom = max(lo_cap[i], float((lo_next * pos_slope[i] + pos_push[i]).max()),
+                         float((hi_next * neg_slope[i] + neg_brake[i]).max()))
         elif lo_next == 0.0:
             bottom = bottom_at_rest[i]
         else:
-            bottom = max(lo_cap[i], max([lo_next * p + b for p, b in zip(a, pos_push[i])]))
+            bottom = max(lo_cap[i], float((lo_next * pos_slope[i] + pos_push[i]).max()))
         if top < bottom or top < 0.0:
             return None
         lo[i], hi[i] = lo_next, hi_next = bottom, top
     if lo[0] > 0.0:
         return None  # the start is at rest
-    slope, offset = d.tolist(), u_hi.tolist()
+    rows = _undominated_rows(d, u_hi, np.minimum(x_hi, hi[:-1]))
     x = [0.0] * m
     xi = 0.0
     for i in range(m - 1):
-        u = min([xi * a + b for a, b in zip(slope[i], offset[i])])
+        u = min([xi * a + b for a, b in rows[i]])
         xi = max(lo[i + 1], min(hi[i + 1], xi + two_ds * u))
         x[i + 1] = xi
     x[-1] = 0.0
