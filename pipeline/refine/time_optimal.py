@@ -182,16 +182,18 @@ def _friction_speed_cap(coef: PathCoefficients, tau_lim: np.ndarray, share: floa
     return np.min(cap, axis=1)
 
 
-def _acceleration_bounds(coef: PathCoefficients, limit_scale: float, friction_share: float):
+def _acceleration_bounds(coef: PathCoefficients, limit_scale: float, friction_share: float | None):
     """The constraints as u in [max_r (u_lo_r + d_r x), min_r (u_hi_r + d_r x)] per gridpoint: u_lo, d,
     u_hi (M, 2*7 rows: acceleration, torque), and the velocity limit x <= x_velocity (M,), which also holds the rows whose u-coefficient
-    vanishes and the friction speed cap; None when rest at either end breaks a torque limit."""
+    vanishes and the friction speed cap (none when `friction_share` is None); None when rest at either
+    end breaks a torque limit."""
     # the scale is a margin for motion: where rest alone needs more, the limit itself applies
     tau_lim = np.where(np.abs(coef.c) > limit_scale * TAU_MAX, TAU_MAX, limit_scale * TAU_MAX)
     if np.any(np.abs(coef.c[[0, -1]]) > TAU_MAX):
         return None  # the ends are at rest; inside, motion itself may carry the arm through
     speed_sq = np.min((limit_scale * QD_MAX) ** 2 / np.maximum(coef.dq**2, 1e-300), axis=1)
-    speed_sq = np.minimum(speed_sq, _friction_speed_cap(coef, tau_lim, friction_share) ** 2)
+    if friction_share is not None:
+        speed_sq = np.minimum(speed_sq, _friction_speed_cap(coef, tau_lim, friction_share) ** 2)
     # friction lies between 0 and its value at the largest admissible speed (monotone in qd)
     f_top = friction_torque(coef.dq * np.sqrt(speed_sq)[:, None])
     f_lo, f_hi = np.minimum(f_top, 0.0), np.maximum(f_top, 0.0)
@@ -432,14 +434,20 @@ def time_optimal_timing(task: Task, q, dynamics: PayloadDynamics, *, samples: in
     scale = tried = float(limit_scale)
     failure = ""
     for attempt in range(1, config.attempts + 1):
-        bounds = _acceleration_bounds(coef, scale, config.friction_share)
-        if bounds is None:
-            return TimeOptimalResult(None, "static torque above the limits along the path", scale, attempt)
-        u_lo, d, u_hi = _step_rows(*bounds[:3], ds)
-        x_lo, x_hi = _velocity_interval(u_lo, d, u_hi, bounds[3][:-1])
-        x_hi = np.minimum(x_hi, _fine_kinematic_cap(coef, scale))
-        x = _reachable_profile(ds, u_lo, d, u_hi, x_lo, x_hi)
-        profile = None if x is None else _path_parameter(ds, x)
+        profile = None
+        # the friction speed cap keeps slow motion feasible where rest leaves little torque room; where
+        # the path must instead pass such a point moving, the profile exists only without it
+        for share in (config.friction_share, None):
+            bounds = _acceleration_bounds(coef, scale, share)
+            if bounds is None:
+                return TimeOptimalResult(None, "static torque above the limits along the path", scale, attempt)
+            u_lo, d, u_hi = _step_rows(*bounds[:3], ds)
+            x_lo, x_hi = _velocity_interval(u_lo, d, u_hi, bounds[3][:-1])
+            x_hi = np.minimum(x_hi, _fine_kinematic_cap(coef, scale))
+            x = _reachable_profile(ds, u_lo, d, u_hi, x_lo, x_hi)
+            profile = None if x is None else _path_parameter(ds, x)
+            if profile is not None:
+                break
         if profile is None:
             return TimeOptimalResult(None, "no rest-to-rest profile within the limits", scale, attempt)
         traj = _trajectory(coef, *_smoothed_samples(profile, int(samples), config.smoothing_widths, min_width),
