@@ -106,6 +106,16 @@ def test_endpoints_that_cannot_hold_the_payload_give_none(dynamics):
     assert "static torque" in time_optimal_timing(heavy, line, dynamics).failure
 
 
+def test_a_stretch_that_cannot_hold_the_payload_at_rest_is_passed_moving(dynamics, validator):
+    task = sample_tasks(9, seed=2024)[8].with_payload(6.4)
+    line = np.linspace(task.start, task.goal, SAMPLES)
+    assert first_collision(task, line) < 0
+    assert static_capacity(line, dynamics) < task.payload_kg < static_capacity(np.vstack([task.start, task.goal]), dynamics)
+    traj = time_optimal_trajectory(task, line, dynamics)
+    assert traj is not None
+    _assert_valid_and_executable(task, traj, validator, dynamics)
+
+
 def test_smaller_limit_scale_is_slower(dynamics):
     task, line = _straight_line_tasks(3.0, 1)[0]
     fast = time_optimal_trajectory(task, line, dynamics, limit_scale=0.99)
