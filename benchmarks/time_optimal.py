@@ -15,7 +15,7 @@ Tabletop tasks are sampled with `pipeline.task_sampler.sample_tasks`; each task'
   checks; how long one of them takes from scratch is reported beside it.
 
 Every result is checked by the project's validator (SPEC 6) and `check_executable` (SPEC 8, counted
-over the valid ones). Paths whose endpoints cannot hold the payload are left out (no timing can be
+over the valid ones): rates of valid over all paths, executable over valid, also per payload. Paths whose endpoints cannot hold the payload are left out (no timing can be
 valid). Prints a table (medians and p90 of duration over the rows each method timed validly, and of
 its cost in ms: wall and CPU time (this thread's, `time.thread_time`, which a shared machine's
 scheduler does not inflate) of the first call, and the least wall time over `--repeat` calls) and writes the numbers with the command, git commit and date to `--out` (atomic).
@@ -162,10 +162,17 @@ def run(args) -> dict:
     summary = {}
     for name in METHODS:
         valid = [r for r in rows if r[f"{name}_valid"]]
+        executable = sum(r[f"{name}_executable"] for r in valid)
         summary[name] = {
             "timed": sum(r[f"{name}_duration_s"] is not None for r in rows),
             "valid": len(valid),
-            "executable": sum(r[f"{name}_executable"] for r in valid),
+            "executable": executable,
+            "valid_rate": len(valid) / max(len(rows), 1),
+            "executable_rate_of_valid": executable / max(len(valid), 1),
+            "by_payload": {f"{m:g}kg": {"paths": sum(r["payload_kg"] == m for r in rows),
+                                        "valid": sum(r[f"{name}_valid"] for r in rows if r["payload_kg"] == m),
+                                        "executable": sum(r[f"{name}_executable"] for r in rows if r["payload_kg"] == m)}
+                           for m in args.payloads},
             "duration_s": _stats(r[f"{name}_duration_s"] for r in valid),
             "cost_ms": _stats(r[f"{name}_cost_ms"] for r in rows),
             "cpu_ms": _stats(r[f"{name}_cpu_ms"] for r in rows),
@@ -191,14 +198,18 @@ def run(args) -> dict:
 def print_table(report: dict) -> None:
     print(f"{report['paths']} paths ({report['settings']['tasks']} tasks x payloads {report['settings']['payloads']}), "
           f"limit scale {report['settings']['limit_scale']}")
-    print(f"{'method':16s} {'timed':>5s} {'valid':>5s} {'exec':>5s} {'T med s':>8s} {'T p90 s':>8s} "
+    print(f"{'method':16s} {'timed':>5s} {'valid':>5s} {'exec':>5s} {'valid%':>6s} {'exec%':>6s} {'T med s':>8s} {'T p90 s':>8s} "
           f"{'wall med':>8s} {'wall p90':>8s} {'cpu med':>7s} {'cpu p90':>7s} {'least med':>9s} {'least p90':>9s}  (ms)")
     for name, s in report["summary"].items():
         d, c, cpu, lc = s["duration_s"], s["cost_ms"], s["cpu_ms"], s["least_cost_ms"]
         fmt = lambda x, p: "-" if x is None else f"{x:.{p}f}"  # noqa: E731
-        print(f"{name:16s} {s['timed']:5d} {s['valid']:5d} {s['executable']:5d} {fmt(d['median'], 3):>8s} "
+        print(f"{name:16s} {s['timed']:5d} {s['valid']:5d} {s['executable']:5d} {100 * s['valid_rate']:6.1f} "
+              f"{100 * s['executable_rate_of_valid']:6.1f} {fmt(d['median'], 3):>8s} "
               f"{fmt(d['p90'], 3):>8s} {fmt(c['median'], 2):>8s} {fmt(c['p90'], 2):>8s} {fmt(cpu['median'], 2):>7s} "
               f"{fmt(cpu['p90'], 2):>7s} {fmt(lc['median'], 2):>9s} {fmt(lc['p90'], 2):>9s}")
+    print("valid / executable by payload: " + "; ".join(
+        f"{name} " + ", ".join(f"{k} {v['valid']}/{v['executable']} of {v['paths']}" for k, v in s["by_payload"].items())
+        for name, s in report["summary"].items()))
     for name, s in report["summary"].items():
         if "final_check_ms" in s and s["final_check_ms"]["n"]:
             c = s["final_check_ms"]
