@@ -56,9 +56,9 @@ train_ship_x0:
   blocks: 1
   prediction: sample
 
-# The scene-conditioned one-hot model (models/one-hot-scene.pt, an experiment): the earlier train_ship
-# network (32, 64, 128) x 2 blocks plus the scene's boxes in the conditioning (beyond the paper, whose
-# model sees only the payload).
+# The fixed-slot scene-conditioned one-hot model (an earlier experiment; models/one-hot-scene.pt is now
+# train_scene's): the earlier train_ship network (32, 64, 128) x 2 blocks plus the scene's boxes in the
+# conditioning (beyond the paper, whose model sees only the payload).
 train_ship_scene:
   steps: 3000
   batch_size: 128
@@ -67,6 +67,37 @@ train_ship_scene:
   log_every: 100
   down_dims: [32, 64, 128]
   obstacle_cond: true
+
+# The scene-conditioned one-hot networks, trained on the scene mix (data/mix: tabletop, shelf, cage, bin,
+# clutter, under): train_ship's U-Net plus the set encoder (DiffusionConfig.scene_encoder: set), which reads
+# every box of the scene, the table included, into scene_dim numbers of the FiLM conditioning.
+#   supernominal train --encoding one-hot --data data/mix --section train_scene --out models/one-hot-scene.pt
+#   supernominal train --encoding one-hot --data data/mix --section train_scene_x0 --out models/one-hot-scene-x0.pt
+train_scene:
+  steps: 4000
+  batch_size: 128
+  lr: 0.0005
+  warmup_steps: 150
+  log_every: 100
+  down_dims: [32, 64]
+  blocks: 1
+  scene_encoder: set
+  scene_dim: 32
+  scene_hidden: 64
+
+# Its first-try sibling (models/one-hot-scene-x0.pt): the same, predicting x0 (as train_ship_x0).
+train_scene_x0:
+  steps: 4000
+  batch_size: 128
+  lr: 0.0005
+  warmup_steps: 150
+  log_every: 100
+  down_dims: [32, 64]
+  blocks: 1
+  scene_encoder: set
+  scene_dim: 32
+  scene_hidden: 64
+  prediction: sample
 
 # Default profile of the evaluation (inside `make repro`): a reduced benchmark on the models trained above.
 evaluate:
