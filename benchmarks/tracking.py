@@ -1,7 +1,7 @@
 """Simulated execution of a trajectory table: closed-loop tracking of every valid row.
 
     python benchmarks/tracking.py TABLE.parquet [--controller computed-torque|pd-ff]
-        [--interpolation cubic|quintic|constant-acceleration] [--integrator rk4|euler] [--dt 1e-3]
+        [--interpolation stream|cubic|quintic|constant-acceleration] [--integrator rk4|euler] [--dt 1e-3]
         [--kp K] [--kd K] [--hold S] [--controller-payload KG] [--tolerance RAD] [--worst N] [--limit N]
 
 Each `success == True` row of a SPEC section 5 table is tracked on the Panda carrying its own
@@ -23,7 +23,8 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("table")
     ap.add_argument("--controller", choices=list(CONTROLLERS), default="computed-torque")
-    ap.add_argument("--interpolation", choices=list(INTERPOLATIONS), default="cubic")
+    ap.add_argument("--interpolation", choices=list(INTERPOLATIONS), default="stream",
+                    help="reference the controller follows (default: the SPEC 8 1 kHz stream)")
     ap.add_argument("--integrator", choices=["rk4", "euler"], default="rk4")
     ap.add_argument("--dt", type=float, default=1e-3, help="control period and integration step (s)")
     ap.add_argument("--kp", type=float, help="scalar Kp (default: see pipeline/simulate.py)")

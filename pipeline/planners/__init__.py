@@ -1,6 +1,6 @@
 """Stage `plan`: every method behind one command, one SPEC section 5 row per task.
 
-    supernominal plan TASKS.json --method diffusion-ddim|diffusion-ddpm|plan-filter|toppra-torque|slsqp|kinodynamic-rrt|ompl-refine
+    supernominal plan TASKS.json --method diffusion-ddim|diffusion-ddpm|plan-filter|toppra-torque|slsqp|kinodynamic-rrt|ompl-refine|toppra-torque-jerk
                       [--encoding E] [--checkpoint PATH] [--budget S] [--payload KG] [--record DIR] --out OUT.parquet
 """
 
@@ -13,7 +13,8 @@ import pyarrow as pa
 
 from pipeline.planners.base import Planner, run_task
 
-METHODS = ("diffusion-ddim", "diffusion-ddpm", "plan-filter", "toppra-torque", "slsqp", "kinodynamic-rrt", "ompl-refine")
+METHODS = ("diffusion-ddim", "diffusion-ddpm", "plan-filter", "toppra-torque", "slsqp", "kinodynamic-rrt", "ompl-refine",
+           "toppra-torque-jerk")
 
 
 def make_planner(method: str, *, encoding: str = "one-hot", checkpoint: str | None = None,
@@ -32,10 +33,11 @@ def make_planner(method: str, *, encoding: str = "one-hot", checkpoint: str | No
         if candidates is not None:
             cfg.candidates = candidates
         return DiffusionPlanner(checkpoint, encoding, cfg, budget_s)
-    if method in ("plan-filter", "toppra-torque"):
-        from pipeline.planners.classical import PlanFilter, ToppraTorque
+    if method in ("plan-filter", "toppra-torque", "toppra-torque-jerk"):
+        from pipeline.planners.classical import PlanFilter, ToppraTorque, ToppraTorqueJerk
 
-        return (PlanFilter if method == "plan-filter" else ToppraTorque)(time_budget_s=budget_s)
+        classes = {"plan-filter": PlanFilter, "toppra-torque": ToppraTorque, "toppra-torque-jerk": ToppraTorqueJerk}
+        return classes[method](time_budget_s=budget_s)
     if method == "slsqp":
         from pipeline.planners.slsqp import SlsqpPlanner
 
