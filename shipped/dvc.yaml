@@ -1,0 +1,239 @@
+# The shipped artifacts: the training data of the shipped models, the models in models/, and every
+# evaluation and benchmark report under reports/ that the README quotes. Hours on 2 cores from scratch;
+# `dvc pull` fetches the recorded outputs from the project's DVC remote instead (docs/sharing.md):
+#
+#   dvc pull shipped/dvc.yaml        # the recorded outputs, no recomputation
+#   dvc repro shipped/dvc.yaml       # recompute whatever is out of date
+#   dvc repro shipped/dvc.yaml:evaluate_mbm   # one stage (and what it needs)
+#
+# The default pipeline (`make repro`, the top-level dvc.yaml) is the quick one.
+vars:
+  - encodings: [numeric, one-hot, less-than, supported-range]
+
+stages:
+  ship_data:
+    wdir: ..
+    cmd: supernominal datagen --params params.yaml --n 12000 --seed 1 --out data/train-12k --report reports/data/train-12k
+    deps:
+      - pipeline/cli.py
+      - pipeline/params.py
+      - pipeline/data
+      - pipeline/task_sampler.py
+      - pipeline/plan.py
+      - pipeline/timeparam.py
+      - pipeline/shards.py
+      - pipeline/core
+    params:
+      - data.shard_size
+      - data.samples
+      - data.limit_scale_min
+      - data.limit_scale_max
+      - data.clearance_m
+      - data.max_iterations
+      - data.simplify_iterations
+      - data.gridpoints
+      - data.families
+    outs:
+      - data/train-12k
+    metrics:
+      - reports/data/train-12k/datagen.json:
+          cache: false
+
+  scene_mix_data:
+    wdir: ..
+    cmd: supernominal datagen --params profiles/scene-mix.yaml --out data/mix --report reports/data/mix
+    deps:
+      - profiles/scene-mix.yaml
+      - pipeline/cli.py
+      - pipeline/params.py
+      - pipeline/data
+      - pipeline/task_sampler.py
+      - pipeline/plan.py
+      - pipeline/timeparam.py
+      - pipeline/shards.py
+      - pipeline/core
+    outs:
+      - data/mix
+    metrics:
+      - reports/data/mix/datagen.json:
+          cache: false
+
+  train_ship:
+    foreach: ${encodings}
+    do:
+      wdir: ..
+      cmd: >-
+        supernominal train --encoding ${item} --data data/train-12k --params params.yaml --section train_ship
+        --out models/${item}.pt --loss-csv reports/train/ship-${item}.csv
+      deps:
+        - data/train-12k
+        - pipeline/train.py
+        - pipeline/diffusion
+        - pipeline/params.py
+        - pipeline/core
+      params:
+        - train_ship
+      outs:
+        - models/${item}.pt:
+            cache: false
+        - reports/train/ship-${item}.csv:
+            cache: false
+
+  train_ship_x0:
+    foreach: ${encodings}
+    do:
+      wdir: ..
+      cmd: >-
+        supernominal train --encoding ${item} --data data/train-12k --params params.yaml --section train_ship_x0
+        --out models/${item}-x0.pt --loss-csv reports/train/ship-${item}-x0.csv
+      deps:
+        - data/train-12k
+        - pipeline/train.py
+        - pipeline/diffusion
+        - pipeline/params.py
+        - pipeline/core
+      params:
+        - train_ship_x0
+      outs:
+        - models/${item}-x0.pt:
+            cache: false
+        - reports/train/ship-${item}-x0.csv:
+            cache: false
+
+  train_scene:
+    wdir: ..
+    cmd: >-
+      supernominal train --encoding one-hot --data data/mix --params params.yaml --section train_scene
+      --out models/one-hot-scene.pt --loss-csv reports/train/scene-one-hot.csv
+    deps:
+      - data/mix
+      - pipeline/train.py
+      - pipeline/diffusion
+      - pipeline/params.py
+      - pipeline/core
+    params:
+      - train_scene
+    outs:
+      - models/one-hot-scene.pt:
+          cache: false
+      - reports/train/scene-one-hot.csv:
+          cache: false
+
+  train_scene_x0:
+    wdir: ..
+    cmd: >-
+      supernominal train --encoding one-hot --data data/mix --params params.yaml --section train_scene_x0
+      --out models/one-hot-scene-x0.pt --loss-csv reports/train/scene-one-hot-x0.csv
+    deps:
+      - data/mix
+      - pipeline/train.py
+      - pipeline/diffusion
+      - pipeline/params.py
+      - pipeline/core
+    params:
+      - train_scene_x0
+    outs:
+      - models/one-hot-scene-x0.pt:
+          cache: false
+      - reports/train/scene-one-hot-x0.csv:
+          cache: false
+
+  evaluate_full:
+    wdir: ..
+    cmd: supernominal evaluate --params params.yaml --section evaluate_full
+    deps: &evaluate_deps
+      - models
+      - data/train-12k
+      - pipeline/cli.py
+      - pipeline/params.py
+      - pipeline/evaluate.py
+      - pipeline/mbm.py
+      - pipeline/metrics.py
+      - pipeline/report.py
+      - pipeline/record.py
+      - pipeline/shards.py
+      - pipeline/plan.py
+      - pipeline/timeparam.py
+      - pipeline/task_sampler.py
+      - pipeline/data
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/diffusion
+      - pipeline/core
+    params:
+      - evaluate_full
+    outs:
+      - reports/eval/tables
+      - reports/eval/REPORT.md:
+          cache: false
+    metrics:
+      - reports/metrics.json:
+          cache: false
+      - reports/eval/metrics.json:
+          cache: false
+    plots:
+      - reports/eval/benchmark.png:
+          cache: false
+
+  evaluate_500:
+    wdir: ..
+    cmd: supernominal evaluate --params params.yaml --section evaluate_500
+    deps: *evaluate_deps
+    params:
+      - evaluate_500
+    outs:
+      - reports/eval-500/tables
+      - reports/eval-500/REPORT.md:
+          cache: false
+    metrics:
+      - reports/eval-500/headline.json:
+          cache: false
+
+  evaluate_mbm:
+    wdir: ..
+    cmd: supernominal evaluate --params params.yaml --section evaluate_mbm
+    deps:
+      - ../shared/benchmarks/mbm/mbm-dev-small.json
+      - models
+      - pipeline/cli.py
+      - pipeline/params.py
+      - pipeline/evaluate.py
+      - pipeline/mbm.py
+      - pipeline/metrics.py
+      - pipeline/report.py
+      - pipeline/record.py
+      - pipeline/shards.py
+      - pipeline/plan.py
+      - pipeline/timeparam.py
+      - pipeline/data
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/diffusion
+      - pipeline/core
+    params:
+      - evaluate_mbm
+    outs:
+      - data/mbm/small
+      - reports/mbm/REPORT.md:
+          cache: false
+    metrics:
+      - reports/mbm/metrics.json:
+          cache: false
+    plots:
+      - reports/mbm/success.png:
+          cache: false
+
+  tracking:
+    wdir: ..
+    cmd: >-
+      python benchmarks/tracking.py reports/eval/tables/diffusion-ddim__one-hot.parquet
+      > reports/tracking/diffusion-ddim__one-hot.json
+    deps:
+      - reports/eval/tables
+      - benchmarks/tracking.py
+      - pipeline/simulate.py
+      - pipeline/shards.py
+      - pipeline/core
+    metrics:
+      - reports/tracking/diffusion-ddim__one-hot.json:
+          cache: false
