@@ -27,19 +27,10 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/datagen.py
 
-# The shipped models (models/*.pt): 12,000 tasks of training data, then train_ship (the noise predictor) and
-# train_ship_x0 (its first-try sibling, predicting the clean trajectory) for each encoding
-models: $(STAMP)
-	$(VENV)/bin/supernominal datagen --n 12000 --seed 1 --out data/train-12k --report data/train-12k-report
-	for e in one-hot numeric less-than supported-range; do \
-	  $(VENV)/bin/supernominal train --encoding $$e --data data/train-12k --section train_ship \
-	    --out models/$$e.pt --loss-csv reports/train/ship-$$e.csv || exit 1; \
-	  $(VENV)/bin/supernominal train --encoding $$e --data data/train-12k --section train_ship_x0 \
-	    --out models/$$e-x0.pt --loss-csv reports/train/ship-$$e-x0.csv || exit 1; done
-
-# The committed evaluation (reports/eval, reports/metrics.json) on the shipped models
-eval-full: $(STAMP)
-	$(VENV)/bin/supernominal evaluate --section evaluate_full
+# The shipped artifacts (models/, reports/eval, reports/eval-500, reports/mbm, reports/tracking) are the
+# stages of shipped/dvc.yaml: fetch what the remote holds, then recompute only what is out of date.
+shipped: $(STAMP)
+	. $(VENV)/bin/activate && (dvc pull shipped/dvc.yaml || true) && dvc repro shipped/dvc.yaml
 
 clean:
 	rm -rf $(VENV) data
