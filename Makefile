@@ -2,7 +2,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv repro repro-paper test bench models eval-full clean
+.PHONY: venv repro repro-paper test bench shipped clean
 
 venv: $(STAMP)
 
