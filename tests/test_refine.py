@@ -116,7 +116,7 @@ def test_sampled_derivatives_are_projected_and_kept_consistent(spec_tasks, refin
 
 
 def test_time_optimal_timing_hook_gives_valid_executable_and_shorter_trajectories(spec_tasks, validator):
-    """`RefineConfig.timing = "time-optimal"` times the refined path with
+    """`RefineConfig.timing = "time-optimal"` at every candidate times the refined path with
     `pipeline.refine.time_optimal.time_optimal_trajectory`: valid (SPEC 6) and executable at 1 kHz
     (SPEC 8), and shorter than the uniform scaling of the same path, which is one of the timings it
     chooses among. A longer duration asked for stretches it, still valid."""
@@ -124,7 +124,7 @@ def test_time_optimal_timing_hook_gives_valid_executable_and_shorter_trajectorie
 
     task = spec_tasks["h424242-0001"]
     (uniform,) = Refiner(RefineConfig(), validator.dynamics).refine(task, straight(task))
-    optimal_refiner = Refiner(RefineConfig(timing="time-optimal"), validator.dynamics)
+    optimal_refiner = Refiner(RefineConfig(timing="time-optimal", time_optimal_stage="candidate"), validator.dynamics)
     (optimal,) = optimal_refiner.refine(task, straight(task))
     assert isinstance(uniform, Trajectory) and isinstance(optimal, Trajectory), (uniform, optimal)
     assert validator.check(task, optimal.t, optimal.q, optimal.qd, optimal.qdd).valid
@@ -134,6 +134,27 @@ def test_time_optimal_timing_hook_gives_valid_executable_and_shorter_trajectorie
     (slow,) = optimal_refiner.refine(task, straight(task), durations=[2.0 * uniform.t[-1]])
     assert slow.t[-1] == pytest.approx(2.0 * uniform.t[-1])
     assert validator.check(task, slow.t, slow.q, slow.qd, slow.qdd).valid
+
+
+def test_time_optimal_timing_at_acceptance_times_only_the_accepted_candidate(spec_tasks, validator):
+    """With the time-optimal timing at acceptance (the default stage), `refine` yields the uniform
+    timing (the screen) and `accept` returns the same path timed time-optimally: shorter, valid and
+    executable at 1 kHz, ending at the task's goal."""
+    from pipeline.core.execution import check_executable
+
+    task = spec_tasks["h424242-0001"]
+    uniform_refiner = Refiner(RefineConfig(), validator.dynamics)
+    refiner = Refiner(RefineConfig(timing="time-optimal"), validator.dynamics)
+    (screened,) = refiner.refine(task, straight(task))
+    (uniform,) = uniform_refiner.refine(task, straight(task))
+    assert np.array_equal(screened.t, uniform.t) and np.array_equal(screened.q, uniform.q)
+    accepted = refiner.accept(task, screened)
+    assert isinstance(accepted, Trajectory), accepted
+    assert accepted.t[-1] < uniform_refiner.accept(task, uniform).t[-1]
+    assert not np.array_equal(accepted.q, screened.q)  # resampled along the path: the time-optimal timing's own
+    assert validator.check(task, accepted.t, accepted.q, accepted.qd, accepted.qdd).valid
+    assert check_executable(task, accepted.t, accepted.q, accepted.qd, accepted.qdd, validator.dynamics).executable
+    assert np.allclose(accepted.q[-1], task.goal)
 
 
 def test_a_valid_candidate_that_is_not_executable_is_slowed_down_until_it_is(spec_tasks, validator):
@@ -189,6 +210,8 @@ def test_bad_shapes_and_settings_give_a_clear_value_error(spec_tasks, refiner):
         Refiner(RefineConfig(retime=False)).refine(task, line)
     with pytest.raises(ValueError, match="timing"):
         RefineConfig(timing="fastest")
+    with pytest.raises(ValueError, match="time_optimal_stage"):
+        RefineConfig(timing="time-optimal", time_optimal_stage="later")
     with pytest.raises(ValueError, match="avoid_steps"):
         RefineConfig(avoid_steps=-1)
 

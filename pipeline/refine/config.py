@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 TIMINGS = ("uniform", "time-optimal")
+TIME_OPTIMAL_STAGES = ("accept", "candidate")
 
 
 @dataclass
@@ -43,6 +44,10 @@ class RefineConfig:
     retime: bool = True  # time the path at the target payload (off: the given durations as they are)
     timing: str = "uniform"  # "uniform": one uniform time scaling (`core.retime.minimal_duration`);
     # "time-optimal": `pipeline.refine.time_optimal.time_optimal_trajectory` (non-uniform, jerk-limited)
+    time_optimal_stage: str = "accept"  # where the time-optimal timing runs: "accept" = candidates are
+    # screened with the uniform timing and only the one `Refiner.accept` is about to return is timed
+    # time-optimally (one call per plan; the uniform one is kept where that finds none, or none shorter);
+    # "candidate" = every candidate time-optimally as `refine` yields it
     limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
     time_scaling_rounds: int = 3  # grid rounds of the uniform scaling's search (each 8x finer): durations at
     # most 0.2% above the shortest (6 rounds: 4e-6), 0.06 ms a 9 kg try sooner
@@ -58,6 +63,9 @@ class RefineConfig:
             raise ValueError(f"repair_joint_weights must be 7 positive numbers, got {self.repair_joint_weights!r}")
         if self.timing not in TIMINGS:
             raise ValueError(f"timing must be one of {list(TIMINGS)}, got {self.timing!r}")
+        if self.time_optimal_stage not in TIME_OPTIMAL_STAGES:
+            raise ValueError(f"time_optimal_stage must be one of {list(TIME_OPTIMAL_STAGES)}, "
+                             f"got {self.time_optimal_stage!r}")
         if len(self.profile_scales) != 3 or not all(s > 0 for s in self.profile_scales):
             raise ValueError(f"profile_scales must be 3 positive numbers, got {self.profile_scales!r}")
         for name in ("limit_passes", "repair_steps", "avoid_steps", "time_scaling_rounds", "execution_rounds"):

@@ -7,7 +7,8 @@ normalized time (positions, optionally with the sampler's own velocities and acc
 3. a collision screen of each path (SPEC 6.7 on the positions, which a time scaling leaves alone;
    remembered, so the validator does not repeat it) and, when the caller allows the time, the
    covariant collision avoidance of the colliding ones (`avoid.py`);
-4. the timing at the target payload (`timing.py`): uniform by default, or time-optimal.
+4. the timing at the target payload (`timing.py`): uniform, or time-optimal (by default only for the
+   candidate being accepted: the others are screened with the uniform timing).
 
 `Refiner.accept` then decides on a candidate: SPEC 6 valid and executable at 1 kHz (SPEC 8), slowed
 down uniformly where that makes it executable (`executable.py`).
@@ -94,7 +95,25 @@ class Refiner:
     def accept(self, task: Task, candidate: Trajectory) -> Trajectory | str:
         """The candidate as it will be returned, when it is SPEC 6 valid and (with
         `config.require_executable`) executable at 1 kHz, slowed down uniformly where that makes it so
-        (`executable.executable_candidate`); otherwise the reason it is dropped, naming the SPEC section."""
+        (`executable.executable_candidate`); otherwise the reason it is dropped, naming the SPEC section.
+        With the time-optimal timing at acceptance (`config.time_optimal_stage`), the candidate's path is
+        first timed time-optimally (from rest to rest, as short as the limits allow) and that timing is
+        returned when it is shorter and passes the same checks."""
+        if self._optimal_at_acceptance():
+            optimal = optimal_timing(task, candidate.q, 0.0, self.dynamics, self.config)
+            if isinstance(optimal, Trajectory) and optimal.t[-1] < candidate.t[-1]:
+                # its own final check ran SPEC 6 and SPEC 8 on these very arrays: both verdicts below
+                # come from the validator's and the execution check's memos
+                accepted = self._accepted(task, optimal)
+                if not isinstance(accepted, str):
+                    return accepted
+        return self._accepted(task, candidate)
+
+    def _optimal_at_acceptance(self) -> bool:
+        cfg = self.config
+        return cfg.timing == "time-optimal" and cfg.retime and cfg.time_optimal_stage == "accept"
+
+    def _accepted(self, task: Task, candidate: Trajectory) -> Trajectory | str:
         verdict = self.validator.check(task, candidate.t, candidate.q, candidate.qd, candidate.qdd)
         if not verdict.valid:
             return f"SPEC 6.{verdict.condition}: {verdict.reason}"
@@ -123,7 +142,7 @@ class Refiner:
         cfg = self.config
         if cfg.screen_collisions and first_collision(task, q) >= 0:
             return COLLISION_FAILURE
-        if cfg.timing == "uniform" or not cfg.retime:
+        if cfg.timing == "uniform" or not cfg.retime or self._optimal_at_acceptance():
             return uniform_timing(task, q, dq, ddq, duration, self.dynamics, cfg)
         traj = optimal_timing(task, q, duration, self.dynamics, cfg)
         if isinstance(traj, Trajectory) and cfg.screen_collisions and not np.array_equal(traj.q, q) \
