@@ -102,3 +102,19 @@ def spec_tasks_json() -> dict:
 @pytest.fixture(scope="session")
 def spec_rows() -> list[dict]:
     return pq.read_table(SPEC_DIR / "trajectories.parquet").to_pylist()
+
+
+@pytest.fixture(scope="session")
+def dynamics():
+    """The project's payload dynamics (one Pinocchio model for the whole run)."""
+    from pipeline.core.dynamics import PayloadDynamics
+
+    return PayloadDynamics()
+
+
+@pytest.fixture(scope="session")
+def validator(dynamics):
+    """The SPEC section 6 validator on the shared dynamics."""
+    from pipeline.core.validity import Validator
+
+    return Validator(dynamics)

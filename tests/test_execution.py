@@ -12,29 +12,18 @@ import pyarrow.parquet as pq
 import pytest
 from scipy.interpolate import BPoly
 
-from pipeline.core.dynamics import PayloadDynamics, trajectory_max_payload
+from pipeline.core.dynamics import trajectory_max_payload
 from pipeline.core.execution import (COMMAND_DT, JERK_MAX, check_executable, finite_differences,
                                      reference_stream)
 from pipeline.core.robot import Q_MAX, QD_MAX, QDD_MAX, load_panda
 from pipeline.core.scene import Box
 from pipeline.core.tasks import Task
-from pipeline.core.validity import Validator
 
 DENSE = pq.read_table(Path(__file__).parent / "data" / "spec_vectors" / "dense.parquet").to_pylist()
 DENSE_IDS = [f"{r['task_id']}:{r['case']}" for r in DENSE]
 LIMITS = ("position", "velocity", "acceleration", "jerk", "torque")
 TABLE = Box((0.35, 0.0, -0.025), (0.65, 0.8, 0.025))
 HOME = load_panda().default_q
-
-
-@pytest.fixture(scope="module")
-def dynamics() -> PayloadDynamics:
-    return PayloadDynamics()
-
-
-@pytest.fixture(scope="module")
-def validator(dynamics) -> Validator:
-    return Validator(dynamics)
 
 
 def arrays(row):

@@ -12,10 +12,9 @@ import pinocchio as pin
 import pyarrow as pa
 import pytest
 
-from pipeline.core.dynamics import PayloadDynamics, trajectory_max_payload
+from pipeline.core.dynamics import trajectory_max_payload
 from pipeline.core.robot import Q_MAX, Q_MIN, QD_MAX, QDD_MAX, TAU_MAX, friction_torque
 from pipeline.core.tasks import Task
-from pipeline.core.validity import Validator
 from pipeline.shards import TRAJECTORY_FIELDS, rows_to_table, write_table_atomic
 from pipeline.core.execution import check_executable, reference_stream
 from pipeline.simulate import interpolate_reference, plant_model, simulate_tracking, track_table
@@ -38,16 +37,6 @@ def min_jerk(duration: float = DURATION, n: int = 64):
 def faster(traj, k: float = 3.0):
     t, q, qd, qdd = traj
     return t / k, q, qd * k, qdd * k * k
-
-
-@pytest.fixture(scope="module")
-def dynamics() -> PayloadDynamics:
-    return PayloadDynamics()
-
-
-@pytest.fixture(scope="module")
-def validator(dynamics) -> Validator:
-    return Validator(dynamics)
 
 
 def task(payload_kg: float) -> Task:

@@ -16,7 +16,7 @@ from pipeline.core.execution import check_executable
 from pipeline.core.retime import minimal_duration
 from pipeline.core.scene import Box, arc_length_knots
 from pipeline.core.tasks import Task
-from pipeline.core.validity import Validator, first_collision
+from pipeline.core.validity import first_collision
 from pipeline.plan import PlannerConfig, plan_path
 from pipeline.planners.classical import ToppraTorqueJerk
 from pipeline.refine.time_optimal import TimeOptimalConfig, time_optimal_timing, time_optimal_trajectory
@@ -25,16 +25,6 @@ from pipeline.task_sampler import sample_tasks
 SAMPLES = 64
 TABLE = Box(center=(0.35, 0.0, -0.025), half_extents=(0.65, 0.8, 0.025))
 SRDF_DEFAULT = np.array([0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398])
-
-
-@pytest.fixture(scope="module")
-def dynamics() -> PayloadDynamics:
-    return PayloadDynamics()
-
-
-@pytest.fixture(scope="module")
-def validator(dynamics) -> Validator:
-    return Validator(dynamics)
 
 
 def _smoothstep(tau: np.ndarray):
