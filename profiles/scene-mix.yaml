@@ -1,7 +1,7 @@
 # The training mix of the scene families: params.yaml's data section with families and n_tasks set.
 data:
   seed: 7                # not the seeds of the default (0) and shipped (1) tabletop datasets: no shared tasks
-  n_tasks: 3500         # tasks attempted; sized for about 50-100 min on 2 loaded cores (benchmarks/scene_mix.py)
+  n_tasks: 5000         # tasks attempted; sized to finish within the hour on 2 loaded cores (benchmarks/scene_mix.py: 2.6 tasks/s)
   shard_size: 125        # tasks per shard (one worker process per shard)
   samples: 64            # N samples per trajectory, uniform in time
   workers: 2
