@@ -90,7 +90,7 @@ def test_set_encoder_is_permutation_invariant_and_reads_the_boxes():
     model = _set_model()
     rng = np.random.default_rng(0)
     boxes = _random_boxes(rng, 12)
-    feats = torch.from_numpy(box_set_features(boxes))[None]
+    feats = torch.from_numpy(box_set_features(boxes).copy())[None]
     mask = torch.ones(1, 12, dtype=torch.bool)
     with torch.no_grad():
         ref = model.encode_scene(feats, mask)
@@ -103,6 +103,24 @@ def test_set_encoder_is_permutation_invariant_and_reads_the_boxes():
         moved = feats.clone()
         moved[0, 3, :3] += 0.2
         assert (fewer - ref).abs().max() > 1e-4 and (model.encode_scene(moved, mask) - ref).abs().max() > 1e-4
+
+
+def test_the_planners_numpy_encoder_follows_the_torch_one_and_its_weights():
+    """BoxSetEncoder.embed_one (numpy, one scene) equals forward, for 0, 1 and 300 boxes, and again after
+    the weights change in place."""
+    encoder = _set_model().scene_encoder
+    rng = np.random.default_rng(3)
+    for m in (0, 1, 300):
+        feats = box_set_features(_random_boxes(rng, m))
+        with torch.no_grad():
+            ref = encoder(torch.from_numpy(feats.copy())[None], torch.ones(1, m, dtype=torch.bool))[0].numpy()
+        assert np.allclose(encoder.embed_one(feats), ref, atol=1e-6)
+    before = encoder.embed_one(feats)
+    with torch.no_grad():
+        torch.nn.init.normal_(encoder.head[1].weight, std=0.1)
+        ref = encoder(torch.from_numpy(feats.copy())[None], torch.ones(1, 300, dtype=torch.bool))[0].numpy()
+    after = encoder.embed_one(feats)
+    assert np.allclose(after, ref, atol=1e-6) and not np.allclose(after, before, atol=1e-3)
 
 
 def test_empty_and_large_scenes_condition_the_network():
@@ -181,7 +199,7 @@ def test_a_gpu_trained_checkpoint_loads_on_the_cpu(tiny_dataset, tmp_path):
 
 
 def test_device_choice_is_checked():
-    assert resolve_device("cpu").type == "cpu"
+    assert resolve_device("cpu").type == "cpu" and TrainConfig().device == "cpu"
     assert resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
     with pytest.raises(ValueError, match="device"):
         TrainConfig(device="tpu")

@@ -18,6 +18,7 @@ scene, the table included (a third-party scene may have none), as `box_set_featu
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -30,39 +31,51 @@ from pipeline.diffusion.encodings import SCENE_SLOTS, scene_features
 
 BOX_SET_FEATURES = 12  # per box: center xyz, half extents xyz (largest first), the two longest axes (3 + 3)
 SCENE_ENCODERS = ("none", "set")
-_ROUND = 6  # decimals at which half extents and axes count as equal when the canonical form sorts them
 
 
 class ConditioningError(ValueError):
     pass
 
 
-def _rotations(quaternions_xyzw: np.ndarray) -> np.ndarray:
-    """(M, 4) quaternions (x, y, z, w; normalized here) -> (M, 3, 3) rotation matrices."""
-    q = quaternions_xyzw / np.linalg.norm(quaternions_xyzw, axis=-1, keepdims=True)
-    x, y, z, w = q.T
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
-    ], axis=-2)
+def _quaternion_map() -> np.ndarray:
+    """(16, 9) matrix A with R^T flattened = I + 2 (q q^T flattened) A for a unit quaternion q = (x, y, z, w):
+    the rotation's columns (the box's axes) as rows, from the products of the quaternion's entries."""
+    x, y, z, w = range(4)
+    terms = {  # entry (axis a, component i) of R^T = R[i, a] - delta: signed products q_j q_k
+        (0, 0): [(-1, y, y), (-1, z, z)], (0, 1): [(1, x, y), (1, z, w)], (0, 2): [(1, x, z), (-1, y, w)],
+        (1, 0): [(1, x, y), (-1, z, w)], (1, 1): [(-1, x, x), (-1, z, z)], (1, 2): [(1, y, z), (1, x, w)],
+        (2, 0): [(1, x, z), (1, y, w)], (2, 1): [(1, y, z), (-1, x, w)], (2, 2): [(-1, x, x), (-1, y, y)]}
+    a = np.zeros((16, 9))
+    for (axis, comp), products in terms.items():
+        for sign, j, k in products:
+            a[4 * j + k, 3 * axis + comp] += sign
+    return a
+
+
+_QUATERNION_MAP = 2.0 * _quaternion_map()
+_IDENTITY = np.eye(3).ravel()
+_TIE_WEIGHTS = np.array([0.2, 0.3, 0.5])  # orders axes of equal half extent (x, y, z weights: any fixed choice)
 
 
 def _box_arrays(boxes: Sequence[Box]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Centers (M, 3), half extents (M, 3) and rotations (M, 3, 3) of `boxes`."""
+    """Centers (M, 3), half extents (M, 3) and axes (M, 3 axes, xyz: the rotation's columns) of `boxes`."""
     if not len(boxes):
         return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3, 3))
     raw = np.array([(*b.center, *b.half_extents, *b.quaternion_xyzw) for b in boxes], dtype=float)
-    if raw.shape[1] != 10 or not np.all(np.isfinite(raw)):
+    if raw.shape[1] != 10 or not np.isfinite(raw).all():
         raise ConditioningError("boxes: every box needs a finite center (3), half_extents (3) and quaternion_xyzw (4)")
-    if np.any(raw[:, 3:6] < 0) or np.any(np.linalg.norm(raw[:, 6:], axis=-1) < 1e-9):
+    q = raw[:, 6:]
+    norm2 = (q * q).sum(axis=1)
+    if (raw[:, 3:6] < 0).any() or (norm2 < 1e-18).any():
         raise ConditioningError("boxes: half_extents must be non-negative and quaternion_xyzw non-zero")
-    return raw[:, :3], raw[:, 3:6], _rotations(raw[:, 6:])
+    products = (q[:, :, None] * q[:, None, :]).reshape(-1, 16) / norm2[:, None]
+    axes = (_IDENTITY + products @ _QUATERNION_MAP).reshape(-1, 3, 3)
+    return raw[:, :3], raw[:, 3:6], axes
 
 
-def _distance_to_origin(centers: np.ndarray, half: np.ndarray, rot: np.ndarray) -> np.ndarray:
+def _distance_to_origin(centers: np.ndarray, half: np.ndarray, axes: np.ndarray) -> np.ndarray:
     """(M,) distance from the robot's base (the world origin) to each box (0 inside it)."""
-    local = np.abs(np.einsum("mji,mj->mi", rot, -centers))  # R^T (0 - c)
+    local = np.abs(np.einsum("mij,mj->mi", axes, -centers))  # the origin in the box's frame
     return np.linalg.norm(np.maximum(local - half, 0.0), axis=-1)
 
 
@@ -70,24 +83,39 @@ def box_set_features(boxes: Sequence[Box], max_boxes: int | None = None) -> np.n
     """(M, BOX_SET_FEATURES) float32 description of every box in `boxes`, the table included, in the
     canonical form that makes equivalent boxes (the same solid written with axes permuted or flipped,
     or turned by a symmetry) give equal rows: the axes sorted by half extent, largest first (equal half
-    extents by the axes themselves), each axis signed so that its first non-zero component of z, y, x is
-    positive; a row is [center, sorted half extents, longest axis, second axis] (the third axis follows
-    from the two up to its sign, which a box does not have). With `max_boxes`, the boxes nearest the
-    robot's base are kept (in their order). Any number of boxes, 0 included."""
-    centers, half, rot = _box_arrays(boxes)
+    extents, to 1e-6 m, in a fixed order of the axes themselves), each axis signed so that its first
+    component of z, y, x larger than 1e-6 in magnitude is positive; a row is [center, sorted half extents,
+    longest axis, second axis] (the third axis follows from the two up to its sign, which a box does not
+    have). With `max_boxes`, the boxes nearest the robot's base are kept (in their order). Any number of
+    boxes, 0 included; about 30 numpy operations whatever the number (this runs inside every plan).
+    The last 16 scenes' rows are remembered (a plan asks once per network), as read-only arrays."""
+    try:
+        return _remembered_features(tuple(boxes), max_boxes)
+    except TypeError:  # unhashable box objects: computed each time
+        return _box_set_features(boxes, max_boxes)
+
+
+@functools.lru_cache(maxsize=16)
+def _remembered_features(boxes: tuple[Box, ...], max_boxes: int | None) -> np.ndarray:
+    out = _box_set_features(boxes, max_boxes)
+    out.flags.writeable = False
+    return out
+
+
+def _box_set_features(boxes: Sequence[Box], max_boxes: int | None = None) -> np.ndarray:
+    """The features of `box_set_features`, computed."""
+    centers, half, axes = _box_arrays(boxes)
     if max_boxes is not None and len(centers) > max_boxes:
-        keep = np.sort(np.argsort(_distance_to_origin(centers, half, rot), kind="stable")[:max_boxes])
-        centers, half, rot = centers[keep], half[keep], rot[keep]
-    axes = np.swapaxes(rot, 1, 2)  # (M, axis, xyz)
-    rounded = np.round(axes, _ROUND)
-    lead = np.argmax(np.abs(rounded[..., ::-1]) > 0, axis=-1)  # first non-zero of z, y, x
-    sign = np.sign(np.take_along_axis(rounded[..., ::-1], lead[..., None], axis=-1))
-    axes = axes * np.where(sign == 0, 1.0, sign)
-    rounded = np.round(axes, _ROUND) + 0.0  # -0.0 -> 0.0 for the sort
-    # lexsort: the last key is the primary one (larger half extent first, then larger z, y, x)
-    order = np.lexsort((-rounded[..., 0], -rounded[..., 1], -rounded[..., 2], -np.round(half, _ROUND)), axis=-1)
-    half = np.take_along_axis(half, order, axis=-1)
-    axes = np.take_along_axis(axes, order[..., None], axis=1)
+        keep = np.sort(np.argsort(_distance_to_origin(centers, half, axes), kind="stable")[:max_boxes])
+        centers, half, axes = centers[keep], half[keep], axes[keep]
+    x, y, z = axes[..., 0], axes[..., 1], axes[..., 2]
+    lead = np.where(np.abs(z) > 1e-6, z, np.where(np.abs(y) > 1e-6, y, x))
+    axes = np.where((lead < 0)[..., None], -axes, axes)
+    # one sort key: half extent in whole micrometres, then the tie order (|0.1 axis . w| < 0.07 < 0.5)
+    key = np.rint(half * 1e6) + 0.1 * (axes @ _TIE_WEIGHTS)
+    order = np.argsort(-key, axis=-1, kind="stable")
+    rows = np.arange(len(order))[:, None]
+    half, axes = half[rows, order], axes[rows, order[:, :2]]
     return np.concatenate([centers, half, axes[:, 0], axes[:, 1]], axis=-1).astype(np.float32)
 
 
@@ -105,7 +133,7 @@ class SceneRows:
                    slots: bool = True) -> "SceneRows":
         """`box_sets` / `slots` False leave that part empty (what a network that does not read it needs)."""
         n = len(rows)
-        sets = [box_set_features(r, max_boxes) for r in rows] if box_sets else [np.zeros((0, BOX_SET_FEATURES))] * n
+        sets = [_box_set_features(r, max_boxes) for r in rows] if box_sets else [np.zeros((0, BOX_SET_FEATURES))] * n
         width = max((len(s) for s in sets), default=0)
         box_set = np.zeros((n, width, BOX_SET_FEATURES), dtype=np.float32)
         box_mask = np.zeros((n, width), dtype=bool)
@@ -181,6 +209,8 @@ def network_conditioning(model, global_vec, box_set, box_mask) -> torch.Tensor:
     cond = torch.as_tensor(global_vec, dtype=torch.float32).to(device)
     if model.cfg.scene_encoder != "set":
         return cond
+    if isinstance(box_set, np.ndarray) and not box_set.flags.writeable:  # box_set_features' remembered rows
+        box_set = box_set.copy()
     boxes = torch.as_tensor(box_set, dtype=torch.float32).to(device)
     mask = torch.as_tensor(box_mask, dtype=torch.bool).to(device)
     return torch.cat([cond, model.encode_scene(boxes, mask)], dim=-1)
@@ -189,11 +219,10 @@ def network_conditioning(model, global_vec, box_set, box_mask) -> torch.Tensor:
 def planning_conditioning(model, norm, payload_code: np.ndarray, start: np.ndarray, goal: np.ndarray,
                           boxes: Sequence[Box]) -> np.ndarray:
     """The cond vector (D,) float32 numpy of one task for `model` (each network its own: a set encoder
-    is part of the network's weights). For a network without a set encoder this is `build_conditioning`'s
-    global_vec itself, numpy only."""
+    is part of the network's weights), in numpy only: the set encoder through `BoxSetEncoder.embed_one`
+    (equal to `network_conditioning` to float rounding). For a network without a set encoder this is
+    `build_conditioning`'s global_vec itself."""
     global_vec, box_set, box_mask = build_conditioning(model.cfg, norm, payload_code, start, goal, boxes)
     if model.cfg.scene_encoder != "set":
         return global_vec
-    with torch.no_grad():
-        scene = model.encode_scene(torch.from_numpy(box_set[None]), torch.from_numpy(box_mask[None]))[0]
-    return np.concatenate([global_vec, scene.numpy()])
+    return np.concatenate([global_vec, model.scene_encoder.embed_one(box_set)])

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -150,6 +151,35 @@ class BoxSetEncoder(nn.Module):
             top = torch.where(count > 0, top, 0.0)
             pooled = torch.cat([top, mean], dim=-1)
         return self.head(torch.cat([pooled, torch.log1p(count)], dim=-1))
+
+    def embed_one(self, boxes: np.ndarray) -> np.ndarray:
+        """`forward` for one scene's (M, F) box features, no padding, in float32 numpy: a plan's handful
+        of tiny products costs a few microseconds each in numpy against several times that in torch.
+        The weights are copied out once and again only after they change (torch's in-place version
+        counters: training steps, load_state_dict, re-initialization)."""
+        if getattr(self, "_numpy_params", None) is None:
+            self._numpy_params = list(self.parameters())  # module traversal costs ~100 us under load: once
+        versions = tuple(p._version for p in self._numpy_params)
+        if getattr(self, "_numpy_versions", None) != versions:
+            self._numpy_weights = [p.detach().cpu().numpy().astype(np.float32).T if p.ndim == 2 else
+                                   p.detach().cpu().numpy().astype(np.float32) for p in self._numpy_params]
+            self._numpy_versions = versions
+        w1, b1, w2, b2, w3, b3, wh, bh = self._numpy_weights
+        if len(boxes):
+            h = _mish(_mish(boxes @ w1 + b1) @ w2 + b2) @ w3 + b3
+            count = np.float32(len(boxes))
+            pooled = np.concatenate([h.max(axis=0), h.sum(axis=0) / count, [np.log1p(count)]])
+        else:
+            pooled = np.zeros(wh.shape[0], dtype=np.float32)
+        return (_mish(pooled) @ wh + bh).astype(np.float32, copy=False)
+
+
+def _mish(x: np.ndarray) -> np.ndarray:
+    """torch.nn.Mish in numpy: x tanh(softplus(x)) = x n / (n + 2) with n = e^x (e^x + 2), one exponential
+    (numpy's logaddexp costs 30x as much at these sizes); above x = 20 the factor is 1 in float32."""
+    e = np.exp(np.minimum(x, 20.0))
+    n = e * (e + 2.0)
+    return x * n / (n + 2.0)
 
 
 class ConditionalUnet1D(nn.Module):
