@@ -67,7 +67,8 @@ class TrainConfig:
     scene_hidden: int = 64  # DiffusionConfig.scene_hidden (the per-box MLP's width)
     max_boxes: int | None = None  # boxes per row in the box sets (the nearest the base); None = all
     threads: int = 1  # one intra-op thread: oversubscribed OpenMP threads slow training by 10x or more here
-    device: str = "auto"  # "auto" (CUDA when available), "cpu" or "cuda"
+    device: str = "cpu"  # "cpu", "cuda" or "auto" (CUDA when torch sees a GPU); the CPU by default, so that a
+    # params section trains the same weights on any machine unless it (or `train --device`) asks otherwise
 
     def __post_init__(self):
         if self.prediction not in PREDICTIONS:
