@@ -2,7 +2,7 @@
 lasting T seconds, and optionally the executable rate of a trajectory table.
 
     python benchmarks/execution.py [--samples 64] [--duration 1.0] [--repeat 7] [--number 200]
-        [--table TABLE.parquet]
+        [--table TABLE.parquet] [--threads 1 2]
 
 The trajectory is a reference vector of the SPEC (tests/data/spec_vectors/dense.parquet, its first case)
 resampled to N samples by its own reference stream and scaled in time to T seconds, so it is a real
@@ -21,6 +21,7 @@ import timeit
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 import pyarrow.parquet as pq
 
 from pipeline.core import execution
@@ -63,6 +64,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--number", type=int, default=200)
     ap.add_argument("--table", help="also count the executable rows of this SPEC 5 table")
+    ap.add_argument("--threads", type=int, nargs="*", default=[1, 2],
+                    help="also time the check's batched RNEA alone with these thread counts")
     args = ap.parse_args(argv)
     payload, t, q, qd, qdd = trajectory(args.samples, args.duration)
     dynamics = execution.default_dynamics()
@@ -82,6 +85,11 @@ def main(argv: list[str] | None = None) -> None:
         "check_executable_memo_hit_us": per_call_us(lambda: check_executable(payload, t, q, qd, qdd),
                                                     args.repeat, args.number),
     }
+    for threads in args.threads:  # the check's batched RNEA over `threads` threads (a pool of as many models)
+        pool = pin.ModelPool(dynamics.payload_pool(payload).getModel(0), threads)
+        cols = [np.ascontiguousarray(x.T) for x in (stream.q, stream.qd, stream.qdd)]
+        report[f"rnea_{threads}_threads_us"] = per_call_us(lambda: pin.rneaInParallel(threads, pool, *cols),
+                                                           args.repeat, args.number)
     if args.table:
         report["table"] = table_rate(args.table)
     print(json.dumps(report, indent=1))

@@ -1,0 +1,156 @@
+"""What each part of the diffusion planner's scene-aware inference adds, on the project's own procedural
+scenes: held-out tasks of the shelf, cage, bin, clutter and under-table families, planned by variants of
+`diffusion-ddim` that switch one part at a time.
+
+    python benchmarks/scene_inference.py [--per-family 20] [--families shelf cage bin clutter under]
+        [--payloads 3 5 7] [--budget 2] [--seed 90210] [--checkpoint PATH] [--variants NAME ...]
+        [--out reports/scene_inference.json]
+
+Tasks: `pipeline.task_sampler.sample_task(..., family=f)` from `numpy.random.default_rng(--seed)` (a seed
+other than the training data's), each at every payload. Variants (`VARIANTS`): the default planner;
+without the denoising's collision guidance (`guidance_beta = 0`); without the refiner's collision
+avoidance (`avoid_steps = 0`); without both; more seeds per batch (`candidates = 16`); the avoidance
+with a longer descent (`avoid_steps = 150`); the same pipeline around random weights. The network is
+`--checkpoint` (default: `sampling.default_checkpoint`, the scene model when there is one). Prints
+success and median plan time per variant, family and payload, and writes them with the command, git
+commit and date to `--out` (atomically). Only these procedural scenes are used here, never the
+third-party benchmark tasks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+FAMILIES = ("shelf", "cage", "bin", "clutter", "under")
+VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineConfig fields); "random_weights": seed
+    "default": {},
+    "no-guidance": {"guidance_beta": 0.0},
+    "no-avoidance": {"avoid_steps": 0},
+    "no-guidance-no-avoidance": {"guidance_beta": 0.0, "avoid_steps": 0},
+    "seeds-16": {"candidates": 16},
+    "avoid-150": {"avoid_steps": 150},
+    "random-weights": {"random_weights": 0},
+}
+
+
+def held_out_tasks(families, per_family: int, seed: int) -> list:
+    """`per_family` tasks of each family (ids '<family>-<i>'), payload 0, from one generator."""
+    from pipeline.task_sampler import sample_task
+
+    rng = np.random.default_rng(seed)
+    tasks = []
+    for family in families:
+        found = 0
+        for attempt in range(4 * per_family):
+            task = sample_task(f"{family}-{found}", rng, 0.0, family=family)
+            if task is not None:
+                tasks.append(task)
+                found += 1
+            if found == per_family:
+                break
+    return tasks
+
+
+def build(variant: dict, checkpoint: str, budget_s: float, seed: int):
+    from pipeline.planners import make_planner
+
+    settings = dict(variant)
+    random_seed = settings.pop("random_weights", None)
+    candidates = settings.pop("candidates", None)
+    planner = make_planner("diffusion-ddim", checkpoint=checkpoint, budget_s=budget_s, seed=seed,
+                           candidates=candidates, **settings)
+    if random_seed is not None:
+        planner.randomize_weights(random_seed)
+    return planner
+
+
+def summary(rows: list[dict]) -> dict:
+    ok = np.array([r["success"] for r in rows], dtype=bool)
+    ms = np.array([r["plan_time_s"] for r in rows]) * 1e3
+    return {"tasks": len(rows), "success": int(ok.sum()),
+            "success_rate": round(float(ok.mean()), 4) if len(rows) else None,
+            "plan_time_median_ms": round(float(np.median(ms)), 2) if len(rows) else None,
+            "plan_time_success_median_ms": round(float(np.median(ms[ok])), 2) if ok.any() else None}
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--per-family", type=int, default=20)
+    ap.add_argument("--families", nargs="+", default=list(FAMILIES))
+    ap.add_argument("--payloads", type=float, nargs="+", default=[3.0, 5.0, 7.0])
+    ap.add_argument("--budget", type=float, default=2.0)
+    ap.add_argument("--seed", type=int, default=90210, help="task seed (the training data's is 7)")
+    ap.add_argument("--checkpoint", help="the network (default: sampling.default_checkpoint)")
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
+    ap.add_argument("--out", default="reports/scene_inference.json")
+    args = ap.parse_args(argv)
+    for name in args.variants:
+        if name not in VARIANTS:
+            ap.error(f"--variants: unknown variant {name!r}; one of {list(VARIANTS)}")
+    for family in args.families:
+        if family not in FAMILIES:
+            ap.error(f"--families: unknown family {family!r}; one of {list(FAMILIES)}")
+    if args.per_family < 1 or args.budget <= 0:
+        ap.error("--per-family must be >= 1 and --budget > 0")
+
+    from pipeline.core.tasks import write_atomic
+    from pipeline.core.validity import Validator
+    from pipeline.diffusion.sampling import default_checkpoint
+    from pipeline.plan import seed_process
+    from pipeline.planners.base import run_task
+
+    checkpoint = args.checkpoint or str(default_checkpoint("one-hot"))
+    t0 = time.perf_counter()
+    base = held_out_tasks(args.families, args.per_family, args.seed)
+    print(f"{len(base)} tasks sampled in {time.perf_counter() - t0:.1f} s; network {checkpoint}", file=sys.stderr)
+    tasks = [t.with_payload(p) for p in args.payloads for t in base]
+    validator = Validator()
+    report = {"command": " ".join(["python", "benchmarks/scene_inference.py", *(argv if argv is not None else sys.argv[1:])]),
+              "git_commit": _git_commit(), "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+              "checkpoint": checkpoint, "task_seed": args.seed, "families": args.families, "per_family": args.per_family,
+              "payloads_kg": args.payloads, "budget_s": args.budget, "variants": {}}
+    print(f"{'variant':26s} {'all':>12s} " + " ".join(f"{f:>10s}" for f in args.families)
+          + " " + " ".join(f"{p:>8g}kg" for p in args.payloads) + "   median ms")
+    for name in args.variants:
+        seed_process(1)
+        planner = build(VARIANTS[name], checkpoint, args.budget, 0)
+        planner.prepare()
+        rows = [run_task(planner, task, validator) for task in tasks]
+        for row, task in zip(rows, tasks):
+            row["family"] = task.id.rsplit("-", 1)[0]
+        entry = {"settings": VARIANTS[name], "all": summary(rows),
+                 "family": {f: summary([r for r in rows if r["family"] == f]) for f in args.families},
+                 "payload": {f"{p:g}": summary([r for r in rows if r["payload_kg"] == p]) for p in args.payloads},
+                 "failures": {}}
+        for r in rows:
+            if not r["success"]:
+                reason = r["failure"].split(" (")[-1].split(":")[0][:60]
+                entry["failures"][reason] = entry["failures"].get(reason, 0) + 1
+        report["variants"][name] = entry
+        a = entry["all"]
+        print(f"{name:26s} {a['success']:4d}/{a['tasks']:<4d}   "
+              + " ".join(f"{entry['family'][f]['success_rate']:10.2f}" for f in args.families) + " "
+              + " ".join(f"{entry['payload'][f'{p:g}']['success_rate']:10.2f}" for p in args.payloads)
+              + f"   {a['plan_time_median_ms']:.1f}", flush=True)
+        write_atomic(Path(args.out), (json.dumps(report, indent=1) + "\n").encode())  # after each variant
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
