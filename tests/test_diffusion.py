@@ -437,6 +437,80 @@ def test_scene_conditioned_model_trains_and_plans(overfit, tmp_path):
     task = Task("x", arrays["start"][0], arrays["goal"][0], 1.0, [TABLE])
     raw = planner._denoise(task, 2)
     assert raw.shape == (2, planner.n, mcfg.channels) and np.all(np.isfinite(raw))
+    _, cond, first_cond = planner._conditioning(task)  # the slots follow payload code and endpoints, as trained
+    ends = planner.norm.normalize_q(np.vstack([task.start, task.goal])).astype(np.float32)
+    by_hand = np.concatenate([enc.normalize(enc.one_hot(1.0)), *ends, enc.scene_features([TABLE])]).astype(np.float32)
+    assert np.array_equal(cond, by_hand) and first_cond is cond
+
+
+def test_scene_blind_planning_conditioning_is_the_papers_bit_for_bit(overfit):
+    """A scene-blind network plans on [payload code, start, goal], normalized, float32, bit for bit
+    whatever boxes the task holds (it does not read them), so its plans are the same as before the
+    set encoder: same conditioning, same random stream, same trajectory."""
+    from pipeline.core.scene import Box
+    from pipeline.task_sampler import TABLE
+
+    root, _ = overfit
+    arrays = load_arrays(root / "ds")
+    planner = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(candidates=2, batches=1))
+    task = Task("x", arrays["start"][0], arrays["goal"][0], 2.0, [TABLE, Box((0.5, 0.3, 0.4), (0.05, 0.1, 0.2))])
+    ends, cond, first_cond = planner._conditioning(task)
+    norm_ends = planner.norm.normalize_q(np.vstack([task.start, task.goal])).astype(np.float32)
+    by_hand = np.concatenate([enc.normalize(enc.one_hot(2.0)).astype(np.float32), *norm_ends])
+    assert cond.dtype == np.float32 and np.array_equal(cond, by_hand) and first_cond is cond
+    assert np.array_equal(ends[:, :7], norm_ends)
+    blind = Task("x", task.start, task.goal, 2.0, [TABLE])
+    assert np.array_equal(planner._conditioning(blind)[1], cond)
+    a = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(candidates=2, batches=1, seed=3))
+    b = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(candidates=2, batches=1, seed=3))
+    assert np.array_equal(a._denoise(task, 2, conditioning=(ends, by_hand, by_hand)), b._denoise(task, 2))
+
+
+def test_set_encoder_checkpoint_plans_with_the_tasks_boxes(overfit, tmp_path):
+    """A checkpoint with `scene_encoder = "set"` (trained a few steps here) plans with the task's boxes:
+    its conditioning is the scene-blind part followed by the network's own embedding of the task's box
+    set, different for a different scene. `default_checkpoint` takes <encoding>-scene.pt only when it
+    reads the box set, else <encoding>.pt; `supernominal plan --random-weights` plans with random weights."""
+    from pipeline.cli import main
+    from pipeline.core.scene import Box
+    from pipeline.diffusion.conditioning import box_set_features
+    from pipeline.diffusion.sampling import default_checkpoint
+    from pipeline.task_sampler import TABLE
+
+    root, _ = overfit
+    small = dict(steps=5, batch_size=4, warmup_steps=1, log_every=5, down_dims=(16, 32), blocks=1, val_fraction=0.5)
+    train("one-hot", root / "ds", tmp_path / "one-hot-scene.pt", TrainConfig(**small, scene_encoder="set"), progress=False)
+    planner = DiffusionPlanner(tmp_path / "one-hot-scene.pt", "one-hot", SamplerConfig(candidates=2, batches=1))
+    assert planner.mcfg.scene_encoder == "set"
+    arrays = load_arrays(root / "ds")
+    shelf = [TABLE, Box((0.5, 0.0, 0.3), (0.2, 0.3, 0.01))]
+    task = Task("x", arrays["start"][0], arrays["goal"][0], 2.0, shelf)
+    _, cond, first_cond = planner._conditioning(task)
+    with torch.no_grad():
+        embedding = planner.model.encode_scene(torch.from_numpy(box_set_features(shelf)[None]),
+                                               torch.ones(1, len(shelf), dtype=torch.bool))[0].numpy()
+    blind_part = cond[:-planner.mcfg.scene_dim]
+    assert cond.shape == (planner.mcfg.global_cond_dim - planner.mcfg.step_embed_dim,)
+    assert np.allclose(cond[-planner.mcfg.scene_dim:], embedding, atol=1e-6)
+    other = planner._conditioning(Task("x", task.start, task.goal, 2.0, [TABLE]))[1]
+    assert np.array_equal(other[:-planner.mcfg.scene_dim], blind_part) and not np.allclose(other, cond)
+    planner.prepare()
+    outcome = planner.plan(task, time.perf_counter() + 5)
+    assert outcome.info["candidates"] >= 1
+    # the default network: the scene model only when it reads the box set
+    (tmp_path / "one-hot.pt").write_bytes((root / "m.pt").read_bytes())
+    assert default_checkpoint("one-hot", tmp_path) == tmp_path / "one-hot-scene.pt"
+    assert default_checkpoint("supported-range/one-hot", tmp_path) == tmp_path / "supported-range.pt"
+    (tmp_path / "one-hot-scene.pt").write_bytes((root / "m.pt").read_bytes())  # scene-blind under that name
+    assert default_checkpoint("one-hot", tmp_path) == tmp_path / "one-hot.pt"
+    tasks = tmp_path / "tasks.json"
+    assert main(["tasks", "--n", "1", "--seed", "8", "--out", str(tasks)]) == 0
+    out = tmp_path / "random.parquet"
+    args = ["plan", str(tasks), "--method", "diffusion-ddim", "--checkpoint", str(root / "m.pt"), "--budget", "0.5",
+            "--random-weights", "4", "--out", str(out)]
+    assert main(args) == 0 and pq.read_table(out).num_rows == 1
+    assert main(["plan", str(tasks), "--method", "toppra-torque", "--random-weights", "4", "--out",
+                 str(tmp_path / "x.parquet")]) == 2 and not (tmp_path / "x.parquet").exists()
 
 
 def test_paths_past_a_position_limit_are_clipped_and_derived_again(overfit):

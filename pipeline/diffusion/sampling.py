@@ -30,11 +30,25 @@ from pipeline.core.robot import Q_MAX, Q_MIN
 from pipeline.core.spheres import TorchPanda, boxes_tensor, collision_cost
 from pipeline.core.tasks import Task
 from pipeline.diffusion.checkpoint import load_checkpoint
-from pipeline.diffusion.encodings import base_encoding, inference_encoding, normalize, scene_features
+from pipeline.diffusion.conditioning import planning_conditioning
+from pipeline.diffusion.encodings import base_encoding, inference_encoding, normalize
 from pipeline.planners.base import PlanOutcome, Planner, endpoint_payload_failure
 from pipeline.refine import RefineConfig, Refiner
 
 DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models"
+
+
+def default_checkpoint(encoding: str, models: Path = DEFAULT_MODELS) -> Path:
+    """The network `supernominal plan --method diffusion-*` plans with by default: the scene model
+    `<models>/<encoding>-scene.pt` when it exists and reads the box set (`scene_encoder = "set"`; its
+    `-scene-x0` sibling then makes the first tries), else the scene-blind `<models>/<encoding>.pt`."""
+    base = base_encoding(encoding)
+    scene = Path(models) / f"{base}-scene.pt"
+    if scene.exists():
+        _, mcfg, _, _ = load_checkpoint(scene)
+        if mcfg.scene_encoder == "set" and base_encoding(mcfg.encoding) == base:
+            return scene
+    return Path(models) / f"{base}.pt"
 
 
 @contextlib.contextmanager
@@ -60,6 +74,15 @@ def _payload_code(encoding: str, payload_kg: float) -> np.ndarray:
     code = np.asarray(normalize(inference_encoding(encoding, payload_kg)), dtype=np.float32)
     code.flags.writeable = False
     return code
+
+
+def diffusion_refine_config() -> RefineConfig:
+    """The diffusion planner's refinement chain by default: the time-optimal timing of the candidate
+    being accepted (the others screened with the uniform timing). Measured on 40 tabletop tasks x 3 / 6 /
+    9 kg, budget 2 s (benchmarks/motion_time.py, reports/motion_time.json): the same 82 / 120 solved,
+    median duration 1.10 s against 1.76 s uniform, plan + execute 1.17 s against 1.77 s, for a median
+    plan time of 33 ms against 12 ms on a loaded 2-core machine."""
+    return RefineConfig(timing="time-optimal")
 
 
 @dataclass
@@ -95,7 +118,8 @@ class SamplerConfig:
     # own, mostly near-straight paths, valid first more often: 176 / 115 / 62 of 200 / 144 / 78 at 3 / 6 / 9 kg
     # against 150 / 106 / 52), "" = the planner's own network, or a path. The batches always use the planner's
     # own network, whose noise-like samples explore (README, "What carries the success").
-    refine: RefineConfig = field(default_factory=RefineConfig)  # the chain from samples to trajectories;
+    refine: RefineConfig = field(default_factory=lambda: diffusion_refine_config())  # the chain from samples to
+    # trajectories, by default with the time-optimal timing of the accepted candidate (`diffusion_refine_config`);
     # its `profile_scales` are replaced by the checkpoint's own normalization when the planner is built
     seed: int = 0
     jit: bool = True  # run the network as a frozen TorchScript trace (one per batch size): 1.2 ms against 2.3 ms eager
@@ -255,25 +279,31 @@ class DiffusionPlanner(Planner):
         np.clip(xn[:, :, :7], self._qlo_n, self._qhi_n, out=xn[:, :, :7])
         return x
 
-    def _conditioning(self, task: Task) -> tuple[np.ndarray, np.ndarray]:
-        """The task's inpainted rows (2, 21: normalized start and goal at rest) and the network's
-        conditioning vector (D,), float32 numpy (a plan's few small arrays are built in numpy: each torch
-        op costs several microseconds warm, and more than twice that when the plan starts cold)."""
+    def _conditioning(self, task: Task) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The task's inpainted rows (2, 21: normalized start and goal at rest) and the conditioning
+        vectors (D,) of the batches' network and of the first tries' network, float32 numpy, from
+        `conditioning.planning_conditioning` (the builder training uses): payload code, endpoints, the
+        fixed-slot boxes for `obstacle_cond` networks and, for a network with a set encoder
+        (`scene_encoder = "set"`), its embedding of the task's boxes, computed here once per plan and
+        network. A scene-blind network's vector is numpy only (each torch op costs several
+        microseconds warm, more than twice that when the plan starts cold); with one network, both
+        vectors are the same array."""
         start_n, goal_n = self.norm.normalize_q(np.vstack([task.start, task.goal])).astype(np.float32)
         ends = np.zeros((2, 21), dtype=np.float32)
         ends[:, :7] = (start_n, goal_n)
         ends[:, 7:] = self._zero_n
-        parts = [_payload_code(self.encoding, float(task.payload_kg))]
-        if self.mcfg.endpoint_cond:
-            parts += [start_n, goal_n]
-        if self.mcfg.obstacle_cond:
-            parts.append(np.asarray(scene_features(task.obstacles), dtype=np.float32))
-        return ends, np.concatenate(parts)
+        code = _payload_code(self.encoding, float(task.payload_kg))
+        boxes = list(task.obstacles)
+        cond = planning_conditioning(self.model, self.norm, code, task.start, task.goal, boxes)
+        first = cond if self.first_model is self.model else planning_conditioning(
+            self.first_model, self.norm, code, task.start, task.goal, boxes)
+        return ends, cond, first
 
     @torch.no_grad()  # not inference_mode: the guidance steps take gradients inside
     def _denoise(self, task: Task, k: int, guide: bool = True, first: bool = False,
                  conditioning: tuple | None = None) -> np.ndarray:
-        ends, cond = conditioning or self._conditioning(task)
+        ends, cond, first_cond = conditioning or self._conditioning(task)
+        cond = first_cond if first else cond
         cond = torch.from_numpy(np.repeat(cond[None], k, axis=0))  # a stride-0 batch costs the frozen network 0.3 ms a pass
         x = torch.randn((k, self.n, self.mcfg.channels), generator=self.generator)
         x = self._inpaint(x, ends)

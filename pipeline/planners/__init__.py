@@ -1,7 +1,8 @@
 """Stage `plan`: every method behind one command, one SPEC section 5 row per task.
 
     supernominal plan TASKS.json --method diffusion-ddim|diffusion-ddpm|plan-filter|toppra-torque|slsqp|kinodynamic-rrt|ompl-refine|toppra-torque-jerk
-                      [--encoding E] [--checkpoint PATH] [--budget S] [--payload KG] [--record DIR] --out OUT.parquet
+                      [--encoding E] [--checkpoint PATH] [--random-weights SEED] [--budget S] [--payload KG]
+                      [--record DIR] --out OUT.parquet
 """
 
 from __future__ import annotations
@@ -22,12 +23,12 @@ def make_planner(method: str, *, encoding: str = "one-hot", checkpoint: str | No
     if method in ("diffusion-ddim", "diffusion-ddpm"):
         from dataclasses import fields, replace
 
-        from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig
+        from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig, diffusion_refine_config
         from pipeline.refine import RefineConfig
 
         # the refinement chain's settings may also be given flat, beside the sampler's (they win over `refine`)
         chain = {f.name for f in fields(RefineConfig)}
-        refine = replace(sampler_kw.pop("refine", None) or RefineConfig(),
+        refine = replace(sampler_kw.pop("refine", None) or diffusion_refine_config(),
                          **{k: sampler_kw.pop(k) for k in list(sampler_kw) if k in chain})
         cfg = SamplerConfig(scheduler=method.split("-")[1], seed=seed, refine=refine, **sampler_kw)
         if candidates is not None:
@@ -83,7 +84,10 @@ def register_cli(sub) -> None:
     p.add_argument("--method", required=True, choices=list(METHODS))
     p.add_argument("--encoding", default="one-hot",
                    help="diffusion payload encoding: numeric, one-hot, less-than, supported-range[/one-hot|/less-than]")
-    p.add_argument("--checkpoint", help="model file (default: models/<encoding>.pt)")
+    p.add_argument("--checkpoint", help="diffusion: model file (default: the scene model models/<encoding>-scene.pt "
+                   "when there is one with a set encoder, else the scene-blind models/<encoding>.pt)")
+    p.add_argument("--random-weights", type=int, metavar="SEED",
+                   help="diffusion: the networks' weights replaced by random ones drawn with SEED (the ablation of training)")
     p.add_argument("--budget", type=float, default=10.0, help="time budget per task in seconds (default 10)")
     p.add_argument("--payload", type=float, help="override every task's payload_kg")
     p.add_argument("--candidates", type=int, help="diffusion: samples per batch (best-of-K)")
@@ -117,8 +121,17 @@ def _cmd_plan(args) -> int:
         raise ValueError(f"--guidance-beta and --steps apply to diffusion methods, not {args.method}")
     if args.steps is not None and args.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {args.steps}")
-    planner = make_planner(args.method, encoding=args.encoding, checkpoint=args.checkpoint, budget_s=args.budget,
+    checkpoint = args.checkpoint
+    if args.method.startswith("diffusion"):
+        from pipeline.diffusion.sampling import default_checkpoint
+
+        checkpoint = checkpoint or str(default_checkpoint(args.encoding))
+    elif args.random_weights is not None:
+        raise ValueError(f"--random-weights applies to diffusion methods, not {args.method}")
+    planner = make_planner(args.method, encoding=args.encoding, checkpoint=checkpoint, budget_s=args.budget,
                            seed=args.seed, candidates=args.candidates, **sampler_kw)
+    if args.random_weights is not None:
+        planner.randomize_weights(args.random_weights)
     rows = plan_tasks(planner, tasks)
     write_table_atomic(args.out, rows_table(rows))
     if args.record:
