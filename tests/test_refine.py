@@ -255,3 +255,31 @@ def test_ompl_refine_solves_a_tabletop_detour_and_refuses_an_unholdable_payload(
     heavy = planner.plan(_tabletop("heavy", 30.0), time.perf_counter() + 10.0)
     assert heavy.trajectory is None and "static torque at start/goal" in heavy.failure and "30" in heavy.failure
     assert heavy.info["attempts"] == 0
+
+
+def test_sphere_collision_cost_is_the_sum_over_every_sphere_and_box():
+    """`spheres.collision_cost` (one matrix product for all boxes, far boxes left out) equals the sum of
+    relu(radius + margin - signed distance)^2 taken pair by pair in numpy, with boxes turned, far away,
+    or none near at all; its gradient is finite and zero where nothing is near."""
+    import torch
+
+    from pipeline.core.spheres import TorchPanda, boxes_tensor, collision_cost
+
+    rng = np.random.default_rng(3)
+    panda = TorchPanda(torch.float64)
+    boxes = [TABLE, Box((0.5, 0.1, 0.4), (0.2, 0.05, 0.3), (0.0, 0.0, 0.38268343, 0.92387953)),
+             Box((0.3, -0.3, 0.6), (0.1, 0.1, 0.1), (0.2, 0.4, 0.1, 0.8869)), Box((9.0, 9.0, 9.0), (0.1, 0.1, 0.1))]
+    q = torch.tensor(rng.uniform(Q_MIN, Q_MAX, (3, 5, 7)), requires_grad=True)
+    cost = collision_cost(panda, q, boxes_tensor(boxes, torch.float64), 0.05)
+    pts = panda.spheres(q).detach().numpy()
+    radius = panda.sphere_radius.numpy()
+    expected = np.zeros(3)
+    for box in boxes:
+        rot = box.placement().rotation
+        local = np.abs((pts - np.asarray(box.center)) @ rot) - np.asarray(box.half_extents)
+        sd = np.linalg.norm(np.maximum(local, 0.0), axis=-1) + np.minimum(local.max(axis=-1), 0.0)
+        expected += (np.maximum(radius + 0.05 - sd, 0.0) ** 2).sum(axis=(1, 2))
+    assert np.allclose(cost.detach().numpy(), expected, rtol=1e-9, atol=1e-12) and expected.min() > 0
+    far = collision_cost(panda, q, boxes_tensor(boxes[3:], torch.float64), 0.05)
+    (grad,) = torch.autograd.grad(cost.sum() + far.sum(), q)
+    assert far.detach().numpy().tolist() == [0.0] * 3 and torch.isfinite(grad).all() and grad.abs().sum() > 0

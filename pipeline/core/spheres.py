@@ -113,11 +113,21 @@ def boxes_tensor(obstacles: list[Box], dtype=torch.float32) -> tuple[torch.Tenso
 
 def collision_cost(panda_t: TorchPanda, q: torch.Tensor, boxes, margin: float = 0.02) -> torch.Tensor:
     """Sum over spheres and boxes of relu(radius + margin - signed distance)^2, per leading batch
-    element of q (B, N, 7) -> (B,)."""
+    element of q (B, N, 7) -> (B,). Every sphere center goes into every box's frame in one matrix
+    product (the boxes' rotations side by side), not one small product per pair; boxes that no sphere
+    comes near (by the boxes' bounding spheres) are left out first, which changes nothing."""
     centers, halves, rots = boxes
     pts = panda_t.spheres(q)  # (B, N, S, 3)
-    rel = pts.unsqueeze(-2) - centers  # (B, N, S, K, 3)
-    local = torch.einsum("...kj,kji->...ki", rel, rots)  # R^T (p - c), rows of R^T = columns of R
+    with torch.no_grad():  # boxes whose bounding sphere no sphere comes within margin of add exactly 0
+        gap = torch.cdist(pts.reshape(-1, 3), centers) - halves.norm(dim=-1) - panda_t.sphere_radius.repeat(
+            pts[..., 0].numel() // len(panda_t.sphere_radius)).unsqueeze(-1)
+        near = torch.nonzero(gap.amin(dim=0) < margin).flatten()
+    if len(near) < len(centers):
+        centers, halves, rots = centers[near], halves[near], rots[near]
+    k = len(centers)
+    frames = rots.permute(1, 0, 2).reshape(3, 3 * k)  # column block k: R_k, so p @ frames = [R_k^T p]_k
+    offsets = torch.einsum("kj,kji->ki", centers, rots).reshape(3 * k)  # R_k^T c_k
+    local = (pts @ frames - offsets).unflatten(-1, (k, 3))  # (B, N, S, K, 3): R_k^T (p - c_k)
     d = local.abs() - halves
     outside = torch.linalg.norm(torch.clamp(d, min=0.0), dim=-1)
     inside = torch.clamp(d.max(dim=-1).values, max=0.0)
