@@ -9,8 +9,9 @@ scenes: held-out tasks of the shelf, cage, bin, clutter and under-table families
 Tasks: `pipeline.task_sampler.sample_task(..., family=f)` from `numpy.random.default_rng(--seed)` (a seed
 other than the training data's), each at every payload. Variants (`VARIANTS`): the default planner;
 without the denoising's collision guidance (`guidance_beta = 0`); without the refiner's collision
-avoidance (`avoid_steps = 0`); without both; more seeds per batch (`candidates = 16`); the avoidance
-with a longer descent (`avoid_steps = 150`); the same pipeline around random weights. The network is
+avoidance (`avoid_steps = 0`); without its escape moves for wedged ends (`escape_m = 0`); without
+avoidance and escape; without all three; more seeds per batch (`candidates = 16`); the avoidance with
+a longer descent (`avoid_steps = 150`); the same pipeline around random weights. The network is
 `--checkpoint` (default: `sampling.default_checkpoint`, the scene model when there is one). Prints
 success and median plan time per variant, family and payload, and writes them with the command, git
 commit and date to `--out` (atomically). Only these procedural scenes are used here, never the
@@ -34,7 +35,9 @@ VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineCon
     "default": {},
     "no-guidance": {"guidance_beta": 0.0},
     "no-avoidance": {"avoid_steps": 0},
-    "no-guidance-no-avoidance": {"guidance_beta": 0.0, "avoid_steps": 0},
+    "no-escape": {"escape_m": 0.0},
+    "no-avoidance-no-escape": {"avoid_steps": 0, "escape_m": 0.0},
+    "no-guidance-no-avoidance-no-escape": {"guidance_beta": 0.0, "avoid_steps": 0, "escape_m": 0.0},
     "seeds-16": {"candidates": 16},
     "avoid-150": {"avoid_steps": 150},
     "random-weights": {"random_weights": 0},

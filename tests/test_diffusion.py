@@ -264,7 +264,7 @@ def test_collision_avoidance_moves_colliding_paths_out_and_leaves_the_endpoints(
 
 @pytest.mark.skipif(not SHIPPED.exists() or not EVAL_TASKS.exists(), reason="shipped model or benchmark tasks missing")
 def test_batches_solve_the_wedged_start_only_with_collision_avoidance(wedged_task):
-    """Without the avoidance the planner's 66 candidates all collide (measured: 0 valid of 2,400 batch
+    """Without the avoidance (and the escape moves) the planner's 66 candidates all collide (measured: 0 valid of 2,400 batch
     samples at seed 5); with it the task is solved at each seed tried (4 of 4, within 5-14 candidates),
     and the trajectory is valid and collision-free by the exhaustive pair check."""
     from pipeline.core.scene import cached_scene, densify
@@ -272,7 +272,7 @@ def test_batches_solve_the_wedged_start_only_with_collision_avoidance(wedged_tas
     task = wedged_task
     validator = Validator()
     for seed in (0, 1):
-        off = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=seed, refine=RefineConfig(avoid_steps=0))).plan(task, time.perf_counter() + 60)
+        off = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=seed, refine=RefineConfig(avoid_steps=0, escape_m=0.0))).plan(task, time.perf_counter() + 60)
         assert off.trajectory is None and "6.7" in off.failure, off.failure
         on = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=seed)).plan(task, time.perf_counter() + 60)
         traj = on.trajectory

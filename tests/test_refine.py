@@ -62,21 +62,24 @@ def test_a_path_through_an_obstacle_is_freed_by_the_avoidance_or_reported(spec_t
     line = straight(task)
     assert first_collision(task, line[0]) >= 0
     assert list(refiner.refine(task, line)) == [COLLISION_FAILURE]
-    (moved,) = list(refiner.refine(task, line, avoid_until=time.perf_counter() + 30.0))
-    if isinstance(moved, str):
-        assert moved == COLLISION_FAILURE
-        return
-    assert first_collision(task, moved.q) < 0
-    assert np.allclose(moved.q[0], task.start, atol=1e-12) and np.allclose(moved.q[-1], task.goal, atol=1e-12)
-    assert np.all(moved.q >= Q_MIN) and np.all(moved.q <= Q_MAX)
-    verdict = validator.check(task, moved.t, moved.q, moved.qd, moved.qdd)
-    assert verdict.valid, verdict.reason
+    candidates = list(refiner.refine(task, line, avoid_until=time.perf_counter() + 30.0))
+    assert 1 <= len(candidates) <= 3  # the path avoided, and its escape version (free, or avoided too)
+    for moved in candidates:
+        if isinstance(moved, str):
+            assert moved == COLLISION_FAILURE
+            continue
+        assert first_collision(task, moved.q) < 0
+        assert np.allclose(moved.q[0], task.start, atol=1e-12) and np.allclose(moved.q[-1], task.goal, atol=1e-12)
+        assert np.all(moved.q >= Q_MIN) and np.all(moved.q <= Q_MAX)
+        verdict = validator.check(task, moved.t, moved.q, moved.qd, moved.qdd)
+        assert verdict.valid, verdict.reason
 
 
 def test_avoidance_frees_the_blocked_straight_path(spec_tasks, refiner):
     """The reference task whose straight path a box blocks is one the covariant avoidance solves."""
     task = spec_tasks["h424242-0001-blocked"]
-    (moved,) = list(refiner.refine(task, straight(task), avoid_until=time.perf_counter() + 30.0))
+    no_escape = Refiner(RefineConfig(escape_m=0.0), refiner.dynamics)
+    (moved,) = list(no_escape.refine(task, straight(task), avoid_until=time.perf_counter() + 30.0))
     assert isinstance(moved, Trajectory) and first_collision(task, moved.q) < 0, moved
 
 
@@ -283,3 +286,30 @@ def test_sphere_collision_cost_is_the_sum_over_every_sphere_and_box():
     far = collision_cost(panda, q, boxes_tensor(boxes[3:], torch.float64), 0.05)
     (grad,) = torch.autograd.grad(cost.sum() + far.sum(), q)
     assert far.detach().numpy().tolist() == [0.0] * 3 and torch.isfinite(grad).all() and grad.abs().sum() > 0
+
+
+def test_escape_moves_retreat_the_hand_and_reanchor_paths_on_the_retreats():
+    """A bin task's ends get retreats: the TCP `escape_m` away, orientation kept, the straight move to
+    them collision-free; a path re-anchored on them starts and ends at the task's ends at rest, passes
+    near the retreats, and is free where the straight joint path through the bin collides."""
+    from pipeline.core.robot import load_panda
+    from pipeline.refine.escape import escape_paths, retreats
+    from pipeline.task_sampler import sample_task
+
+    panda = load_panda()
+    task = sample_task("bin-test", np.random.default_rng(11), 3.0, family="bin")
+    cfg = RefineConfig()
+    ends = retreats(task, cfg.escape_m, panda)
+    assert all(end is not None for end in ends)
+    for q_end, q_r in zip((task.start, task.goal), ends):
+        a, b = panda.tcp_pose(q_end), panda.tcp_pose(q_r)
+        assert np.linalg.norm(b.translation - a.translation) == pytest.approx(cfg.escape_m, abs=1e-3)
+        assert np.allclose(a.rotation, b.rotation, atol=1e-3)
+        assert first_collision(task, np.linspace(q_end, q_r, 8)) < 0
+    line = straight(task)
+    q, dq, ddq = escape_paths(task, line, ends, cfg)
+    assert q.shape == line.shape and np.allclose(q[0, 0], task.start) and np.allclose(q[0, -1], task.goal)
+    assert np.allclose(dq[0, [0, -1]], 0) and np.allclose(ddq[0, [0, -1]], 0)
+    n_a = int(round(cfg.escape_fraction * len(line[0])))
+    assert np.abs(q[0, n_a] - ends[0]).max() < 0.1
+    assert first_collision(task, line[0]) >= 0 and first_collision(task, q[0]) < 0

@@ -40,6 +40,9 @@ class RefineConfig:
     avoid_step_rad: float = 0.03  # largest joint change of any state per avoidance step
     avoid_check_every: int = 10  # re-derivation and exact collision check of the paths still moving, every this many steps
     avoid_margin_m: float = 0.02  # clearance the avoidance's sphere-model penetration cost asks for
+    escape_m: float = 0.12  # escape moves (`escape.py`, with the avoidance): colliding candidates also go
+    # start -> a retreat of the hand this far back -> the sampled path -> the goal's retreat -> goal (0 = off)
+    escape_fraction: float = 0.2  # share of a path's states on each straight move to or from a retreat
     # -- timing (`timing.py`)
     retime: bool = True  # time the path at the target payload (off: the given durations as they are)
     timing: str = "uniform"  # "uniform": one uniform time scaling (`core.retime.minimal_duration`);
@@ -71,6 +74,9 @@ class RefineConfig:
         for name in ("limit_passes", "repair_steps", "avoid_steps", "time_scaling_rounds", "execution_rounds"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.escape_m < 0 or not 0 < self.escape_fraction < 0.5:
+            raise ValueError(f"escape_m must be >= 0 and escape_fraction in (0, 0.5), got {self.escape_m}, "
+                             f"{self.escape_fraction}")
         if self.avoid_check_every < 1:
             raise ValueError(f"avoid_check_every must be >= 1, got {self.avoid_check_every}")
         if not self.execution_margin >= 1.0:

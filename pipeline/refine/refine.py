@@ -31,6 +31,7 @@ from pipeline.core.validity import Validator, first_collision
 from pipeline.planners.base import Trajectory
 from pipeline.refine.avoid import avoid_collisions
 from pipeline.refine.config import RefineConfig
+from pipeline.refine.escape import escape_paths, retreats
 from pipeline.refine.executable import executable_candidate
 from pipeline.refine.limits import constrained_profiles
 from pipeline.refine.repair import repaired_profiles
@@ -60,6 +61,7 @@ class Refiner:
         self.validator = Validator(self.dynamics)
         self._repair_metric = np.asarray(self.config.repair_joint_weights, dtype=float)
         self.sphere_model = TorchPanda(torch.float32)  # the differentiable Panda the avoidance descends on
+        self._retreat_memo = None
 
     def refine(self, task: Task, q, dq=None, ddq=None, durations=None,
                avoid_until: float | None = None) -> Iterator[Trajectory | str]:
@@ -124,17 +126,38 @@ class Refiner:
 
     def _avoiding(self, task: Task, q, dq, ddq, durations, deadline: float) -> Iterator[Trajectory | str]:
         """The candidates whose path is free first, then, only when none of them was taken, the
-        colliding ones moved out of collision (`avoid.avoid_collisions`)."""
+        colliding ones re-anchored on retreats of wedged ends (`escape.escape_paths`, those now free),
+        then the colliding ones, originals and re-anchored, moved out of collision (`avoid.avoid_collisions`)."""
         colliding = []
         for i in range(len(q)):
             if first_collision(task, q[i]) >= 0:
                 colliding.append(i)
             else:
                 yield self._timed(task, q[i], dq[i], ddq[i], durations[i])
-        if colliding:
-            moved = avoid_collisions(task, q[colliding], self.config, self.sphere_model, deadline)
+        if not colliding:
+            return
+        paths, sources = q[colliding], list(colliding)
+        ends = self._retreats(task) if self.config.escape_m > 0 else (None, None)
+        if any(end is not None for end in ends):  # escape moves: the colliding paths re-anchored on the retreats
+            escaped = escape_paths(task, paths, ends, self.config)
+            still = []
             for j, i in enumerate(colliding):
-                yield self._timed(task, moved[0][j], moved[1][j], moved[2][j], durations[i])
+                if first_collision(task, escaped[0][j]) >= 0:
+                    still.append(j)
+                else:
+                    yield self._timed(task, escaped[0][j], escaped[1][j], escaped[2][j], durations[i])
+            paths = np.concatenate([paths, escaped[0][still]])
+            sources += [colliding[j] for j in still]
+        moved = avoid_collisions(task, paths, self.config, self.sphere_model, deadline)
+        for j, i in enumerate(sources):
+            yield self._timed(task, moved[0][j], moved[1][j], moved[2][j], durations[i])
+
+    def _retreats(self, task: Task):
+        """`escape.retreats` of the task's ends, remembered for the last task (a plan's batches share them)."""
+        key = (task.id, np.asarray(task.start).tobytes(), np.asarray(task.goal).tobytes(), len(task.obstacles))
+        if self._retreat_memo is None or self._retreat_memo[0] != key:
+            self._retreat_memo = (key, retreats(task, self.config.escape_m))
+        return self._retreat_memo[1]
 
     def _timed(self, task: Task, q, dq, ddq, duration: float) -> Trajectory | str:
         """One profile in normalized time -> a trajectory (`timing.py`), or why not: its path collides
