@@ -1,9 +1,13 @@
 """Planning with the trained diffusion model: DDPM / DDIM sampling through diffusers schedulers
 (trailing timestep spacing), inpainting of start and goal, joint-limit clamping and collision guidance;
 then the samples go through the refinement chain (`pipeline.refine.Refiner`: projection, limit passes,
-static-torque repair, collision screen and, in the batches, covariant collision avoidance, timing at
-the payload) and every candidate is validated (SPEC 6) and checked for execution at 1 kHz (SPEC 8),
-slowed down uniformly where that makes it executable: sample -> refine -> validate.
+static-torque repair, collision screen and, in the batches, escape moves for wedged ends and covariant
+collision avoidance, timing at the payload) and every candidate is validated (SPEC 6) and checked for
+execution at 1 kHz (SPEC 8), slowed down uniformly where that makes it executable: sample -> refine ->
+validate. Candidates are screened with the uniform timing; the one being accepted is timed
+time-optimally by default (`diffusion_refine_config`). The network reads the conditioning that
+training built (`conditioning.planning_conditioning`): a checkpoint with a set encoder plans with the
+task's boxes.
 
 `DiffusionPlanner.plan` escalates, cheapest first: single-sample unguided tries with few steps (through
 the checkpoint's sibling network that predicts the clean trajectory, `<name>-x0.pt`, when there is one),
