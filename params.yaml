@@ -183,7 +183,10 @@ evaluate_mbm:
   report: reports/mbm
   metrics: reports/mbm/metrics.json
   models: models
-  methods: [diffusion-ddim/one-hot, toppra-torque, plan-filter]
+  # one-hot: the default model (scene-conditioned where models/one-hot-scene.pt exists); @blind: the paper's
+  # scene-blind models/one-hot.pt; @random: the default pipeline around randomly initialized networks
+  methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@blind, diffusion-ddim/one-hot@random,
+            toppra-torque, toppra-torque-jerk, ompl-refine, plan-filter]
   reference: diffusion-ddim/one-hot
   budget_s: 2.0
   candidates: 8
@@ -199,7 +202,8 @@ evaluate_mbm_full:
   report: reports/mbm-full
   metrics: reports/mbm-full/metrics.json
   models: models
-  methods: [diffusion-ddim/one-hot, toppra-torque, plan-filter]
+  methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@blind, diffusion-ddim/one-hot@random,
+            toppra-torque, toppra-torque-jerk, ompl-refine, plan-filter]
   reference: diffusion-ddim/one-hot
   budget_s: 2.0
   candidates: 8

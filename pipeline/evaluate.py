@@ -61,15 +61,32 @@ class EvalParams:
         p = cls(**raw)
         if p.n_tasks < 1 or p.budget_s <= 0 or any(m < 0 for m in p.payloads):
             raise ValueError("params evaluate: n_tasks >= 1, budget_s > 0 and payloads >= 0 required")
+        for spec in p.methods:
+            method_variant(spec)
         return p
 
 
+DIFFUSION_VARIANTS = ("blind", "random")  # `<spec>@blind`: the scene-blind models/<encoding>.pt (the paper's
+# configuration); `<spec>@random`: the default networks with randomly initialized weights (what training adds)
+
+
 def split_method(spec: str) -> tuple[str, str]:
-    """'diffusion-ddim/supported-range/one-hot' -> ('diffusion-ddim', 'supported-range/one-hot')."""
+    """'diffusion-ddim/supported-range/one-hot' -> ('diffusion-ddim', 'supported-range/one-hot')
+    (a diffusion spec's `@variant` suffix is left out: `method_variant`)."""
     if spec.startswith("diffusion-"):
-        method, _, enc = spec.partition("/")
+        method, _, enc = spec.split("@")[0].partition("/")
         return method, enc or "one-hot"
     return spec, "one-hot"
+
+
+def method_variant(spec: str) -> str:
+    """'' or the `@variant` of a diffusion method spec (DIFFUSION_VARIANTS); ValueError for any other."""
+    base, sep, variant = spec.partition("@")
+    if not sep:
+        return ""
+    if not base.startswith("diffusion-") or variant not in DIFFUSION_VARIANTS:
+        raise ValueError(f"method {spec!r}: only diffusion methods take a variant, one of {list(DIFFUSION_VARIANTS)}")
+    return variant
 
 
 def file_token(spec: str) -> str:
@@ -87,9 +104,19 @@ def _job(args) -> list[tuple[str, float, list[dict]]]:
     p = EvalParams.from_dict(p_dict)
     seed_process(p.seed * 1000 + job_index + 1)
     method, enc = split_method(spec)
-    ckpt = str(Path(p.models) / f"{enc.split('/')[0]}.pt") if method.startswith("diffusion") else None
+    variant = method_variant(spec)
+    ckpt = None
+    if method.startswith("diffusion"):
+        from pipeline.diffusion.sampling import default_checkpoint
+
+        base = enc.split("/")[0]
+        ckpt = str(Path(p.models) / f"{base}.pt" if variant == "blind" else default_checkpoint(base, Path(p.models)))
     planner = make_planner(method, encoding=enc, checkpoint=ckpt, budget_s=p.budget_s, seed=p.seed + job_index,
                            candidates=p.candidates)
+    if variant == "random":
+        planner.randomize_weights(p.seed)
+    if variant:
+        planner.name = spec
     tasks = load_tasks(tasks_path)
     if payloads is None:  # every task at its own payload (task files whose payloads differ per task)
         return [(spec, m, plan_tasks(planner, [t for t in tasks if t.payload_kg == m], progress=False))

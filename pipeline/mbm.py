@@ -58,6 +58,10 @@ class MbmParams:
         if not p.methods or p.budget_s <= 0 or p.workers < 1 or p.candidates < 1 or p.record_tasks < 0:
             raise ValueError(f"params {section}: methods non-empty, budget_s > 0, workers >= 1, candidates >= 1 "
                              "and record_tasks >= 0 required")
+        from pipeline.evaluate import method_variant
+
+        for spec in p.methods:
+            method_variant(spec)
         if p.reference not in p.methods:
             raise ValueError(f"params {section}: reference {p.reference!r} is not one of the methods {p.methods}")
         return p

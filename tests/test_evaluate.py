@@ -72,3 +72,16 @@ def test_tables_metrics_and_report(evaluated):
                 "workspace_heatmaps.png"):
         assert (out / fig).read_bytes()[:4] == b"\x89PNG" and fig in report
     assert (out / "recordings.mcap").stat().st_size > 0
+
+
+def test_method_specs_name_their_encoding_and_variant():
+    from pipeline.evaluate import method_variant
+
+    assert split_method("diffusion-ddim/supported-range/one-hot@blind") == ("diffusion-ddim", "supported-range/one-hot")
+    assert method_variant("diffusion-ddim/one-hot@random") == "random"
+    assert method_variant("diffusion-ddpm/one-hot") == ""
+    for bad in ("toppra-torque@random", "diffusion-ddim/one-hot@bogus"):
+        with pytest.raises(ValueError, match="variant"):
+            method_variant(bad)
+    with pytest.raises(ValueError, match="variant"):
+        EvalParams.from_dict({"methods": ["diffusion-ddim/one-hot@nope"]})
