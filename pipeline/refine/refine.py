@@ -70,7 +70,8 @@ class Refiner:
         normalized time (both or neither; re-derived from the positions when absent); `durations` (B,):
         the durations to keep where the limits allow (None: as short as they allow). With `avoid_until`
         (a time.perf_counter deadline) and obstacles, the colliding candidates come last, moved out of
-        collision first. The batch stages run now; each candidate is timed when the iterator reaches it."""
+        collision first (escape moves, `config.escape_m`, and the avoidance, `config.avoid_steps`, each on
+        its own switch). The batch stages run now; each candidate is timed when the iterator reaches it."""
         cfg = self.config
         q = _batch("q", q, None)
         if (dq is None) != (ddq is None):
@@ -90,7 +91,7 @@ class Refiner:
         q, dq, ddq = constrained_profiles(task, q, dq, ddq, cfg)
         if cfg.repair_steps:
             q, dq, ddq = repaired_profiles(task, q, dq, ddq, self.dynamics, cfg, self._repair_metric)
-        if avoid_until is None or not cfg.avoid_steps or not len(task.obstacles):
+        if avoid_until is None or not (cfg.avoid_steps or cfg.escape_m) or not len(task.obstacles):
             return (self._timed(task, q[i], dq[i], ddq[i], durations[i]) for i in range(len(q)))
         return self._avoiding(task, q, dq, ddq, durations, avoid_until)
 
