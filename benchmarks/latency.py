@@ -75,9 +75,10 @@ def main() -> None:
 
     from pipeline.core.tasks import load_tasks
     from pipeline.core.validity import Validator
-    from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig
+    from dataclasses import replace
+
+    from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig, diffusion_refine_config
     from pipeline.plan import seed_process
-    from pipeline.refine import RefineConfig
     from pipeline.planners.classical import ToppraTorque
 
     torch.set_num_threads(1)
@@ -99,10 +100,12 @@ def main() -> None:
             "one first try": (args.checkpoint[0], SamplerConfig(first_tries=1)),
             "K=8 batches only": (args.checkpoint[0], SamplerConfig(first_batch=0)),
             "first round one batch of 2": (args.checkpoint[0], SamplerConfig(first_batch=2, first_tries=1)),
-            "no collision screening before timing": (args.checkpoint[0], SamplerConfig(refine=RefineConfig(screen_collisions=False))),
-            "no collision avoidance in the batches": (args.checkpoint[0], SamplerConfig(refine=RefineConfig(avoid_steps=0))),
+            "no collision screening before timing": (args.checkpoint[0], SamplerConfig(refine=replace(diffusion_refine_config(), screen_collisions=False))),
+            "no collision avoidance or escape moves in the batches": (args.checkpoint[0], SamplerConfig(refine=replace(diffusion_refine_config(), avoid_steps=0, escape_m=0.0))),
+            "uniform timing of the accepted candidate (no time-optimal timing)":
+                (args.checkpoint[0], SamplerConfig(refine=replace(diffusion_refine_config(), timing="uniform"))),
             "valid only (no SPEC 8 execution check before accepting)":
-                (args.checkpoint[0], SamplerConfig(refine=RefineConfig(require_executable=False))),
+                (args.checkpoint[0], SamplerConfig(refine=replace(diffusion_refine_config(), require_executable=False))),
             "oneDNN convolutions": (args.checkpoint[0], SamplerConfig(mkldnn=True)),
             "first tries through the checkpoint's own network (no -x0 sibling)":
                 (args.checkpoint[0], SamplerConfig(first_checkpoint="")),
