@@ -142,7 +142,7 @@ def test_time_optimal_timing_hook_gives_valid_executable_and_shorter_trajectorie
 def test_time_optimal_timing_at_acceptance_times_only_the_accepted_candidate(spec_tasks, validator):
     """With the time-optimal timing at acceptance (the default stage), `refine` yields the uniform
     timing (the screen) and `accept` returns the same path timed time-optimally: shorter, valid and
-    executable at 1 kHz, ending at the task's goal."""
+    executable at 1 kHz, ending at the task's goal; its acceptance reuses the timing's own SPEC 8 check."""
     from pipeline.core.execution import check_executable
 
     task = spec_tasks["h424242-0001"]
@@ -155,8 +155,12 @@ def test_time_optimal_timing_at_acceptance_times_only_the_accepted_candidate(spe
     assert isinstance(accepted, Trajectory), accepted
     assert accepted.t[-1] < uniform_refiner.accept(task, uniform).t[-1]
     assert not np.array_equal(accepted.q, screened.q)  # resampled along the path: the time-optimal timing's own
-    assert validator.check(task, accepted.t, accepted.q, accepted.qd, accepted.qdd).valid
+    from pipeline.core import execution
+
+    checked = list(execution._MEMO)  # the timing's own final SPEC 8 check of these bytes is remembered:
     assert check_executable(task, accepted.t, accepted.q, accepted.qd, accepted.qdd, validator.dynamics).executable
+    assert set(execution._MEMO) == set(checked)  # a memo hit: no new entry
+    assert validator.check(task, accepted.t, accepted.q, accepted.qd, accepted.qdd).valid
     assert np.allclose(accepted.q[-1], task.goal)
 
 
