@@ -65,6 +65,7 @@ class TrainConfig:
     scene_encoder: str = "none"  # DiffusionConfig.scene_encoder: "set" = the whole box set through the set encoder
     scene_dim: int = 32  # DiffusionConfig.scene_dim (the scene embedding's width)
     scene_hidden: int = 64  # DiffusionConfig.scene_hidden (the per-box MLP's width)
+    scene_zero_init: bool = False  # DiffusionConfig.scene_zero_init (the set encoder's output starts at zero)
     max_boxes: int | None = None  # boxes per row in the box sets (the nearest the base); None = all
     threads: int = 1  # one intra-op thread: oversubscribed OpenMP threads slow training by 10x or more here
     device: str = "cpu"  # "cpu", "cuda" or "auto" (CUDA when torch sees a GPU); the CPU by default, so that a
@@ -142,6 +143,7 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
                                 payload_dim=cond_dim(encoding), endpoint_cond=cfg.endpoint_cond,
                                 obstacle_cond=cfg.obstacle_cond, scene_encoder=cfg.scene_encoder,
                                 scene_dim=cfg.scene_dim, scene_hidden=cfg.scene_hidden,
+                                scene_zero_init=cfg.scene_zero_init,
                                 down_dims=cfg.down_dims, blocks=cfg.blocks, film=cfg.film, top_skip=cfg.top_skip,
                                 prediction=cfg.prediction)
     model = ConditionalUnet1D(model_cfg).to(device)

@@ -229,3 +229,16 @@ def test_scene_blind_checkpoint_plans_as_before():
     assert np.allclose(out[0, 0, :4].numpy(), [-0.66317123, 0.85312623, 0.00852380, -1.53622782], atol=1e-5)
     assert np.allclose(out[1, 63, -4:].numpy(), [0.26288098, -0.42188358, -1.29796886, 0.86751306], atol=1e-5)
     assert abs(out.sum().item() - 74.743729) < 1e-3
+
+
+def test_a_zero_initialized_set_encoder_starts_scene_blind():
+    """scene_zero_init: before training, every scene embeds to zeros (the network's output cannot depend
+    on the boxes yet); the per-box MLP is initialized as usual, so the head still gets gradients."""
+    model = _set_model(scene_zero_init=True)
+    feats = box_set_features(_random_boxes(np.random.default_rng(4), 9)).copy()
+    with torch.no_grad():
+        emb = model.encode_scene(torch.from_numpy(feats)[None], torch.ones(1, 9, dtype=torch.bool))
+    assert torch.equal(emb, torch.zeros_like(emb))
+    out = model.encode_scene(torch.from_numpy(feats)[None], torch.ones(1, 9, dtype=torch.bool)).sum()
+    out.backward()
+    assert model.scene_encoder.head[1].weight.grad.abs().max() > 0

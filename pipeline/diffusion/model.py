@@ -41,6 +41,7 @@ class DiffusionConfig:
     scene_encoder: str = "none"  # "set": the scene's box set through BoxSetEncoder, last in the conditioning
     scene_dim: int = 32  # width of the set encoder's output (the scene embedding)
     scene_hidden: int = 64  # width of its per-box MLP
+    scene_zero_init: bool = False  # start the set encoder's head at zero: the untrained network is scene-blind
     down_dims: tuple[int, ...] = (64, 128, 256)
     blocks: int = 2  # residual blocks per level and in the middle (Chi et al.: 2); at batch 1 on a CPU the
     # pass costs per layer more than per channel
@@ -217,6 +218,9 @@ class ConditionalUnet1D(nn.Module):
             from pipeline.diffusion.conditioning import BOX_SET_FEATURES
 
             self.scene_encoder = BoxSetEncoder(BOX_SET_FEATURES, cfg.scene_hidden, cfg.scene_dim)
+            if cfg.scene_zero_init:
+                nn.init.zeros_(self.scene_encoder.head[1].weight)
+                nn.init.zeros_(self.scene_encoder.head[1].bias)
         else:
             self.scene_encoder = None
 
