@@ -43,7 +43,7 @@ class DiffusionConfig:
     scene_hidden: int = 64  # width of its per-box MLP
     scene_zero_init: bool = False  # start the set encoder's head at zero: the untrained network is scene-blind
     # (on data/mix, train_scene's settings: validation loss 0.390 / 0.0068 at step 1,750 for noise / x0
-    # prediction, against 0.389 / 0.0059 with the default initialization: no help)
+    # prediction, against 0.389 / 0.0059 at step 1,700 with the default initialization: no help)
     down_dims: tuple[int, ...] = (64, 128, 256)
     blocks: int = 2  # residual blocks per level and in the middle (Chi et al.: 2); at batch 1 on a CPU the
     # pass costs per layer more than per channel
