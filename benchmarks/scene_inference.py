@@ -75,6 +75,14 @@ def build(variant: dict, checkpoint: str, budget_s: float, seed: int):
     return planner
 
 
+def failure_kind(failure: str) -> str:
+    """A failure reason without its numbers: the endpoints' static torque, or the last candidate's
+    reason up to its first colon (the SPEC section, or the refiner's reason)."""
+    if "at start/goal" in failure:
+        return "static torque at start/goal"
+    return failure.split(" (")[-1].split(":")[0].rstrip(")")[:60]
+
+
 def summary(rows: list[dict]) -> dict:
     ok = np.array([r["success"] for r in rows], dtype=bool)
     ms = np.array([r["plan_time_s"] for r in rows]) * 1e3
@@ -142,7 +150,7 @@ def main(argv=None) -> int:
                  "failures": {}}
         for r in rows:
             if not r["success"]:
-                reason = r["failure"].split(" (")[-1].split(":")[0][:60]
+                reason = failure_kind(r["failure"])
                 entry["failures"][reason] = entry["failures"].get(reason, 0) + 1
         report["variants"][name] = entry
         a = entry["all"]
