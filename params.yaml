@@ -186,11 +186,11 @@ evaluate_mbm:
   # one-hot: the default model (scene-conditioned where models/one-hot-scene.pt exists); @blind: the paper's
   # scene-blind models/one-hot.pt; @random: the default pipeline around randomly initialized networks
   methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@blind, diffusion-ddim/one-hot@random,
-            toppra-torque, toppra-torque-jerk, ompl-refine, plan-filter]
+            toppra-torque, toppra-torque-jerk, ompl-refine]
   reference: diffusion-ddim/one-hot
   budget_s: 2.0
   candidates: 8
-  workers: 1           # one planning job at a time: planning times comparable across methods
+  workers: 2           # two planning jobs at a time, one a core (one process each)
   seed: 2025
   record_tasks: 3
 
