@@ -83,9 +83,9 @@ def _payload_code(encoding: str, payload_kg: float) -> np.ndarray:
 def diffusion_refine_config() -> RefineConfig:
     """The diffusion planner's refinement chain by default: the time-optimal timing of the candidate
     being accepted (the others screened with the uniform timing). Measured on 40 tabletop tasks x 3 / 6 /
-    9 kg, budget 2 s (benchmarks/motion_time.py, reports/motion_time.json): the same 82 / 120 solved,
-    median duration 1.10 s against 1.76 s uniform, plan + execute 1.17 s against 1.77 s, for a median
-    plan time of 33 ms against 12 ms on a loaded 2-core machine."""
+    9 kg, budget 2 s (benchmarks/motion_time.py, reports/motion_time.json): the same 83 / 120 solved,
+    median duration 1.11 s against 1.71 s uniform, plan + execute 1.19 s against 1.72 s, for a median
+    plan time of 12.8 ms against 6.6 ms (toppra-torque-jerk: 0.89 s, 0.92 s, 21.8 ms)."""
     return RefineConfig(timing="time-optimal")
 
 
