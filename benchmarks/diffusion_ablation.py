@@ -31,14 +31,14 @@ VARIANTS = {
 
 def run_variant(tasks, payloads, models: Path, candidates: int, batches: int, **kw) -> dict:
     from pipeline.core.validity import Validator
-    from dataclasses import fields
+    from dataclasses import fields, replace
 
-    from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig
+    from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig, diffusion_refine_config
     from pipeline.planners.base import run_task
     from pipeline.refine import RefineConfig
 
     chain = {f.name for f in fields(RefineConfig)}  # a variant's settings of the refinement chain
-    refine = RefineConfig(**{k: v for k, v in kw.items() if k in chain})
+    refine = replace(diffusion_refine_config(), **{k: v for k, v in kw.items() if k in chain})
     sampler = {k: v for k, v in kw.items() if k not in chain}
     planner = DiffusionPlanner(models / "one-hot.pt", "one-hot",
                                SamplerConfig(candidates=candidates, batches=batches, first_batch=0, refine=refine,

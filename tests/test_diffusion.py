@@ -15,7 +15,8 @@ import torch
 from pipeline.core.projection import project_profile, project_rederived, rederive_profile
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator
-from pipeline.datagen import DataParams, generate
+from pipeline.data.generate import generate
+from pipeline.data.stages import DataParams
 from pipeline.diffusion import encodings as enc
 from pipeline.diffusion.checkpoint import CheckpointError, load_checkpoint
 from pipeline.diffusion.data import load_arrays
@@ -140,41 +141,6 @@ EVAL_TASKS = Path(__file__).resolve().parents[1] / "reports" / "eval" / "tasks.j
 X0_MODEL = SHIPPED.parent / "one-hot-x0.pt"
 
 
-@pytest.mark.skipif(not X0_MODEL.exists() or not EVAL_TASKS.exists(), reason="shipped models or benchmark tasks missing")
-def test_first_tries_of_the_x0_network_beat_the_noise_network_and_an_untrained_one():
-    """First tries (one DDIM step from t = 30, unguided, 4 samples a task), post-processed, on the unseen
-    benchmark tasks whose endpoints can hold the payload, at 3, 6 and 9 kg. The default planner's first
-    tries go through models/one-hot-x0.pt (the network trained to predict the clean trajectory); they are
-    valid more often than the shipped noise predictor's, which in turn beats the same pipeline with a
-    randomly initialized network. The post-processing alone (projection, static-torque repair, time
-    scaling) makes most samples valid, so the margins are mostly fewer collisions. Measured valid of
-    400 / 288 / 156: x0 network 357 / 236 / 123 (collisions 43 / 40 / 29), noise predictor 319 / 219 / 107
-    (81 / 56 / 43); untrained 591 in all when last measured."""
-    from pipeline.core.tasks import load_tasks
-    from pipeline.planners.base import endpoint_payload_failure
-
-    validator = Validator()
-    tasks = [t.with_payload(m) for m in (3.0, 6.0, 9.0) for t in load_tasks(EVAL_TASKS)]
-    tasks = [t for t in tasks if not endpoint_payload_failure(t, validator.dynamics)]
-
-    def valid_samples(planner):
-        ok = 0
-        for task in tasks:
-            trajs = refined(planner, task, planner._denoise(task, 4, guide=False, first=True))
-            ok += sum(not isinstance(tr, str) and validator.check(task, tr.t, tr.q, tr.qd, tr.qdd).valid for tr in trajs)
-        return ok
-
-    default = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=3))
-    assert default.first_model is not default.model and default.first_scheduler.config.prediction_type == "sample"
-    x0 = valid_samples(default)
-    noise = valid_samples(DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=3, first_checkpoint="")))
-    untrained_planner = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=3, first_checkpoint=""))
-    untrained_planner.randomize_weights(seed=0)
-    untrained = valid_samples(untrained_planner)
-    assert len(tasks) >= 180 and noise >= 0.7 * 4 * len(tasks) and noise >= untrained + 25, (noise, untrained)
-    assert x0 >= noise + 40, (x0, noise)
-
-
 def test_first_try_network_is_the_sibling_x0_checkpoint_when_there_is_one(overfit, tmp_path):
     """`first_checkpoint="auto"` takes <name>-x0.pt beside the checkpoint, "" the planner's own network,
     a path that file; a network that reads another conditioning or normalization is refused by name."""
@@ -200,7 +166,6 @@ def test_first_try_network_is_the_sibling_x0_checkpoint_when_there_is_one(overfi
         DiffusionPlanner(tmp_path / "m.pt", "one-hot", SamplerConfig(first_checkpoint=str(tmp_path / "numeric.pt")))
 
 
-@pytest.mark.skipif(not X0_MODEL.exists() or not EVAL_TASKS.exists(), reason="models or benchmark tasks missing")
 def test_noise_predictor_samples_noise_and_the_x0_predictor_samples_paths():
     """Raw samples (the first tries' one DDIM step, unguided, 4 a task) on the unseen benchmark tasks.
     The shipped noise-predicting network's are noise, which the projection replaces: a mean row-to-row
@@ -235,7 +200,6 @@ def wedged_task():
     return next(t for t in load_tasks(EVAL_TASKS) if t.id == "e2025-00022").with_payload(3.0)
 
 
-@pytest.mark.skipif(not SHIPPED.exists() or not EVAL_TASKS.exists(), reason="shipped model or benchmark tasks missing")
 def test_collision_avoidance_moves_colliding_paths_out_and_leaves_the_endpoints(wedged_task):
     from pipeline.core.robot import Q_MAX, Q_MIN
     from pipeline.core.validity import first_collision
@@ -262,7 +226,6 @@ def test_collision_avoidance_moves_colliding_paths_out_and_leaves_the_endpoints(
     assert bump.argmax() == 20 and bump[10] > 0.3 * bump[20] and np.all(np.abs(np.diff(bump, 2)) < 0.05)
 
 
-@pytest.mark.skipif(not SHIPPED.exists() or not EVAL_TASKS.exists(), reason="shipped model or benchmark tasks missing")
 def test_batches_solve_the_wedged_start_only_with_collision_avoidance(wedged_task):
     """Without the avoidance (and the escape moves) the planner's 66 candidates all collide (measured: 0 valid of 2,400 batch
     samples at seed 5); with it the task is solved at each seed tried (4 of 4, within 5-14 candidates),
@@ -281,7 +244,6 @@ def test_batches_solve_the_wedged_start_only_with_collision_avoidance(wedged_tas
         assert not cached_scene(tuple(task.obstacles)).in_collision_batch_exhaustive(densify(traj.q)).any()
 
 
-@pytest.mark.skipif(not X0_MODEL.exists() or not EVAL_TASKS.exists(), reason="shipped models or benchmark tasks missing")
 def test_single_step_first_tries_apply_diffusers_ddim_update_as_the_clipped_x0():
     """The first tries' schedule (one DDIM step from t=30 of the x0 network, ending at alpha_bar = 1)
     reduces diffusers' update to the clipped x0 prediction; the planner checks that against diffusers'

@@ -210,7 +210,6 @@ def test_device_choice_is_checked():
             resolve_device("cuda")
 
 
-@pytest.mark.skipif(not (MODELS / "one-hot.pt").exists(), reason="shipped model missing")
 def test_scene_blind_checkpoint_plans_as_before():
     """models/one-hot.pt (written before the set encoder existed) loads as a scene-blind network; the
     conditioning built for it is the paper's [one-hot, start, goal], bit for bit, and its output at a
