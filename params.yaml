@@ -110,7 +110,8 @@ evaluate:
   payloads: [3.0, 6.0, 9.0]
   methods: [diffusion-ddim/one-hot, diffusion-ddim/numeric, diffusion-ddim/less-than,
             diffusion-ddim/supported-range/less-than, diffusion-ddim/supported-range/one-hot,
-            diffusion-ddpm/one-hot, plan-filter, toppra-torque, slsqp, kinodynamic-rrt]
+            diffusion-ddpm/one-hot, plan-filter, toppra-torque, toppra-torque-jerk, ompl-refine, slsqp,
+            kinodynamic-rrt]
   budget_s: 2.0
   candidates: 8
   workers: 2
@@ -135,7 +136,8 @@ evaluate_full:
   payloads: [3.0, 6.0, 9.0]
   methods: [diffusion-ddim/one-hot, diffusion-ddim/numeric, diffusion-ddim/less-than,
             diffusion-ddim/supported-range/less-than, diffusion-ddim/supported-range/one-hot,
-            diffusion-ddpm/one-hot, plan-filter, toppra-torque, slsqp, kinodynamic-rrt]
+            diffusion-ddpm/one-hot, plan-filter, toppra-torque, toppra-torque-jerk, ompl-refine, slsqp,
+            kinodynamic-rrt]
   budget_s: 2.0
   candidates: 8
   workers: 1           # one planning job at a time: planning times comparable across methods
@@ -161,7 +163,8 @@ evaluate_500:
   payloads: [3.0, 6.0, 9.0]
   methods: [diffusion-ddim/one-hot, diffusion-ddim/numeric, diffusion-ddim/less-than,
             diffusion-ddim/supported-range/less-than, diffusion-ddim/supported-range/one-hot,
-            diffusion-ddpm/one-hot, plan-filter, toppra-torque, slsqp, kinodynamic-rrt]
+            diffusion-ddpm/one-hot, plan-filter, toppra-torque, toppra-torque-jerk, ompl-refine, slsqp,
+            kinodynamic-rrt]
   budget_s: 2.0
   candidates: 8
   workers: 2
