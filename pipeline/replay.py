@@ -115,6 +115,16 @@ def _check_path(mcap_path) -> Path:
     return path
 
 
+def _attached_tasks(attachments: dict[str, bytes], path: Path) -> dict[str, Task]:
+    """The task file attached to a recording or an exported stream, by task id ({} when there is none)."""
+    if TASKS_ATTACHMENT not in attachments:
+        return {}
+    try:
+        return {t.id: t for t in parse_tasks(json.loads(attachments[TASKS_ATTACHMENT].decode("utf-8")))}
+    except (TaskFileError, ValueError) as exc:
+        raise ValueError(f"replay: {path}: attachment '{TASKS_ATTACHMENT}' is malformed ({exc})") from None
+
+
 def read_recording(mcap_path: str | os.PathLike) -> Recording:
     """Metadata, tasks and URDF of a recording; raises ValueError naming the file if it is not one."""
     path = _check_path(mcap_path)
@@ -131,12 +141,7 @@ def read_recording(mcap_path: str | os.PathLike) -> Recording:
         (parse_metadata_strings(v) for k, v in metadata.items() if k.startswith(TRAJECTORY_METADATA_PREFIX)),
         key=lambda e: e.get("index", 0),
     )
-    tasks: dict[str, Task] = {}
-    if TASKS_ATTACHMENT in attachments:
-        try:
-            tasks = {t.id: t for t in parse_tasks(json.loads(attachments[TASKS_ATTACHMENT].decode("utf-8")))}
-        except (TaskFileError, ValueError) as exc:
-            raise ValueError(f"replay: {path}: attachment '{TASKS_ATTACHMENT}' is malformed ({exc})") from None
+    tasks = _attached_tasks(attachments, path)
     urdf = attachments.get(URDF_ATTACHMENT)
     return Recording(path, metadata[FILE_METADATA_NAME], entries, tasks,
                      urdf.decode("utf-8") if urdf is not None else None)
@@ -225,12 +230,7 @@ def load_exported_stream(mcap_path: str | os.PathLike, task_id: str | None = Non
     with open(path, "rb") as f:
         reader = _open_reader(path, f)
         attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
-    tasks: dict[str, Task] = {}
-    if TASKS_ATTACHMENT in attachments:
-        try:
-            tasks = {t.id: t for t in parse_tasks(json.loads(attachments[TASKS_ATTACHMENT].decode("utf-8")))}
-        except (TaskFileError, ValueError) as exc:
-            raise ValueError(f"replay: {path}: attachment '{TASKS_ATTACHMENT}' is malformed ({exc})") from None
+    tasks = _attached_tasks(attachments, path)
     own_task, own_method = meta.get("task_id", path.stem), meta.get("method", "exported stream")
     for asked, own, what in ((task_id, own_task, "task id"), (method, own_method, "method")):
         if asked is not None and asked != own:
