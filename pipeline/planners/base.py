@@ -7,7 +7,9 @@ sets `success`: no method can report a trajectory the validator rejects.
 
 from __future__ import annotations
 
+import itertools
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -95,3 +97,31 @@ def endpoint_failure(task: Task, scene, dynamics, torque_scale: float = 1.0) -> 
         if scene.in_collision(q):
             return f"{label} in collision"
     return endpoint_payload_failure(task, dynamics, torque_scale)
+
+
+def plan_with_path_retries(task: Task, planner_config, deadline: float, dynamics,
+                           trajectory_of: Callable[[np.ndarray], tuple["Trajectory | None", str]]) -> PlanOutcome:
+    """The OMPL-based planners' loop: RRTConnect paths of `task` (`pipeline.plan.plan_path` with
+    `planner_config`) one after the other, each made a trajectory by `trajectory_of(waypoints)`, which
+    returns (trajectory, "") or (None, why not), until one is returned or `deadline`
+    (time.perf_counter) passes. Stops at once when the endpoints cannot hold the payload or when a
+    path cannot start (start or goal in collision): no retry can help then."""
+    from pipeline.plan import plan_path  # OMPL only for the planners that use it
+
+    last = "no attempt within the budget"
+    static = endpoint_payload_failure(task, dynamics)
+    if static:
+        return PlanOutcome(None, static, {"attempts": 0})
+    for attempt in itertools.count(1):
+        if time.perf_counter() >= deadline:
+            return PlanOutcome(None, f"budget exhausted after {attempt - 1} attempts ({last})", {"attempts": attempt - 1})
+        path = plan_path(task, planner_config)
+        if path.waypoints is None:
+            last = f"plan: {path.failure}"
+            if "collision" in path.failure:
+                return PlanOutcome(None, last, {"attempts": attempt})
+            continue
+        trajectory, why = trajectory_of(path.waypoints)
+        if trajectory is not None:
+            return PlanOutcome(trajectory, "", {"attempts": attempt})
+        last = why

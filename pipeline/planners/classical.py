@@ -11,14 +11,11 @@
 
 from __future__ import annotations
 
-import itertools
-import time
-
 from pipeline.core.dynamics import PayloadDynamics
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator
-from pipeline.plan import PlannerConfig, plan_path
-from pipeline.planners.base import PlanOutcome, Planner, Trajectory, endpoint_payload_failure
+from pipeline.plan import PlannerConfig
+from pipeline.planners.base import PlanOutcome, Planner, Trajectory, plan_with_path_retries
 from pipeline.timeparam import TimingConfig, time_path
 
 
@@ -34,28 +31,19 @@ class _OmplToppra(Planner):
         self.validator = Validator(self.dynamics)
 
     def plan(self, task: Task, deadline: float) -> PlanOutcome:
-        last = "no attempt within the budget"
-        static = endpoint_payload_failure(task, self.dynamics)
-        if static:
-            return PlanOutcome(None, static, {"attempts": 0})
         cfg = TimingConfig(samples=self.samples, limit_scale=self.limit_scale)
-        for attempt in itertools.count(1):
-            if time.perf_counter() >= deadline:
-                return PlanOutcome(None, f"budget exhausted after {attempt - 1} attempts ({last})", {"attempts": attempt - 1})
-            path = plan_path(task, self.planner_config)
-            if path.waypoints is None:
-                last = f"plan: {path.failure}"
-                if "collision" in path.failure:  # start or goal itself: no retry can help
-                    return PlanOutcome(None, last, {"attempts": attempt})
-                continue
-            traj, why = self._time(task, path.waypoints, cfg)
-            if traj is None:
-                last = why
-                continue
-            verdict = self.validator.check(task, traj.t, traj.q, traj.qd, traj.qdd)
-            if verdict.valid:
-                return PlanOutcome(Trajectory(traj.t, traj.q, traj.qd, traj.qdd), "", {"attempts": attempt})
-            last = f"SPEC 6.{verdict.condition}: {verdict.reason}"
+        return plan_with_path_retries(task, self.planner_config, deadline, self.dynamics,
+                                      lambda waypoints: self._validated(task, waypoints, cfg))
+
+    def _validated(self, task: Task, waypoints, cfg: TimingConfig):
+        """(trajectory, '') of a planned path that the validator accepts, or (None, the reason)."""
+        traj, why = self._time(task, waypoints, cfg)
+        if traj is None:
+            return None, why
+        verdict = self.validator.check(task, traj.t, traj.q, traj.qd, traj.qdd)
+        if not verdict.valid:
+            return None, f"SPEC 6.{verdict.condition}: {verdict.reason}"
+        return Trajectory(traj.t, traj.q, traj.qd, traj.qdd), ""
 
     def _time(self, task: Task, waypoints, cfg: TimingConfig):
         """(timed trajectory, '') of a planned path, or (None, the reason)."""

@@ -11,8 +11,6 @@ the OMPL + TOPP-RA baselines do.
 
 from __future__ import annotations
 
-import itertools
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,8 +18,8 @@ import numpy as np
 from pipeline.core.dynamics import PayloadDynamics
 from pipeline.core.scene import arc_length_knots
 from pipeline.core.tasks import Task
-from pipeline.plan import PlannerConfig, plan_path
-from pipeline.planners.base import PlanOutcome, Planner, endpoint_payload_failure
+from pipeline.plan import PlannerConfig
+from pipeline.planners.base import PlanOutcome, Planner, plan_with_path_retries
 from pipeline.refine import RefineConfig, Refiner
 
 TIME_LAWS = ("min-jerk", "uniform")
@@ -72,26 +70,19 @@ class OmplRefine(Planner):
         self.refiner = Refiner(self.config.refine, self.dynamics)
 
     def plan(self, task: Task, deadline: float) -> PlanOutcome:
-        last = "no attempt within the budget"
-        static = endpoint_payload_failure(task, self.dynamics)
-        if static:
-            return PlanOutcome(None, static, {"attempts": 0})
-        cfg = self.config
-        for attempt in itertools.count(1):
-            if time.perf_counter() >= deadline:
-                return PlanOutcome(None, f"budget exhausted after {attempt - 1} attempts ({last})", {"attempts": attempt - 1})
-            path = plan_path(task, cfg.planner)
-            if path.waypoints is None:
-                last = f"plan: {path.failure}"
-                if "collision" in path.failure:  # start or goal itself: no retry can help
-                    return PlanOutcome(None, last, {"attempts": attempt})
-                continue
-            q = resample_by_arc_length(path.waypoints, cfg.samples, cfg.time_law)
-            if q is None:
-                last = "plan: the path has no length"
-                continue
-            for candidate in self.refiner.refine(task, q[None]):
-                accepted = candidate if isinstance(candidate, str) else self.refiner.accept(task, candidate)
-                if not isinstance(accepted, str):  # valid, and executable at 1 kHz
-                    return PlanOutcome(accepted, "", {"attempts": attempt})
-                last = accepted
+        return plan_with_path_retries(task, self.config.planner, deadline, self.dynamics,
+                                      lambda waypoints: self._refined(task, waypoints))
+
+    def _refined(self, task: Task, waypoints: np.ndarray):
+        """(trajectory, '') of a planned path through the refiner, valid and executable at 1 kHz, or
+        (None, the reason)."""
+        q = resample_by_arc_length(waypoints, self.config.samples, self.config.time_law)
+        if q is None:
+            return None, "plan: the path has no length"
+        last = "refine: no candidate"
+        for candidate in self.refiner.refine(task, q[None]):
+            accepted = candidate if isinstance(candidate, str) else self.refiner.accept(task, candidate)
+            if not isinstance(accepted, str):  # valid, and executable at 1 kHz
+                return accepted, ""
+            last = accepted
+        return None, last
