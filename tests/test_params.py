@@ -12,6 +12,8 @@ from pipeline.data.stages import DataParams
 from pipeline.evaluate import EvalParams
 from pipeline.train import TrainConfig
 
+from _helpers import lookup
+
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "profiles" / "paper.sh"
 
@@ -43,15 +45,6 @@ def paper_overrides() -> list[str]:
     return [words[i + 1] for i, w in enumerate(words) if w in ("-S", "--set-param")]
 
 
-def _lookup(doc: dict, dotted: str):
-    node = doc
-    for part in dotted.split("."):
-        if not isinstance(node, dict) or part not in node:
-            raise KeyError(dotted)
-        node = node[part]
-    return node
-
-
 def test_every_key_the_paper_profile_sets_exists_in_params_yaml():
     overrides = paper_overrides()
     assert overrides, f"{PAPER}: no -S overrides found"
@@ -60,7 +53,7 @@ def test_every_key_the_paper_profile_sets_exists_in_params_yaml():
         key, sep, _ = override.partition("=")
         assert sep and not key.startswith(("+", "~")), f"{override!r}: the profile only changes existing keys"
         try:
-            _lookup(params, key)
+            lookup(params, key)
         except KeyError:
             pytest.fail(f"profiles/paper.sh sets {key!r}, which params.yaml lacks")
 
