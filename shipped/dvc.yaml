@@ -70,6 +70,9 @@ stages:
         - pipeline/train.py
         - pipeline/diffusion
         - pipeline/params.py
+        - pipeline/data
+        - pipeline/task_sampler.py
+        - pipeline/shards.py
         - pipeline/core
       params:
         - train_ship
@@ -91,6 +94,9 @@ stages:
         - pipeline/train.py
         - pipeline/diffusion
         - pipeline/params.py
+        - pipeline/data
+        - pipeline/task_sampler.py
+        - pipeline/shards.py
         - pipeline/core
       params:
         - train_ship_x0
@@ -110,6 +116,9 @@ stages:
       - pipeline/train.py
       - pipeline/diffusion
       - pipeline/params.py
+      - pipeline/data
+      - pipeline/task_sampler.py
+      - pipeline/shards.py
       - pipeline/core
     params:
       - train_scene
@@ -129,6 +138,9 @@ stages:
       - pipeline/train.py
       - pipeline/diffusion
       - pipeline/params.py
+      - pipeline/data
+      - pipeline/task_sampler.py
+      - pipeline/shards.py
       - pipeline/core
     params:
       - train_scene_x0
@@ -205,6 +217,7 @@ stages:
       - pipeline/shards.py
       - pipeline/plan.py
       - pipeline/timeparam.py
+      - pipeline/task_sampler.py
       - pipeline/data
       - pipeline/planners
       - pipeline/refine

@@ -1,39 +1,62 @@
-"""dvc.yaml is complete: every stage's command parses with the real CLI, its `deps` cover every
-project module that command imports (so DVC re-runs it when that code changes), and its `params`
-name keys that exist in params.yaml."""
+"""Both DVC pipelines are complete: every stage of dvc.yaml (the quick pipeline) and of
+shipped/dvc.yaml (the shipped artifacts), `foreach` and `matrix` stages expanded by DVC itself,
+runs a command that parses with the real CLI (or a project script), its `deps` cover every project
+module that command imports (so DVC re-runs it when that code changes), and its `params` name keys
+that exist in the params file."""
 
 from __future__ import annotations
 
 import ast
-import itertools
 import re
 import shlex
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
 import pytest
 import yaml
 
+from _helpers import lookup
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = "pipeline"
+DVC_FILES = ("dvc.yaml", "shipped/dvc.yaml")
 
 
-def dvc_stages(path: Path = ROOT / "dvc.yaml") -> dict[str, dict]:
-    """The stages of a dvc.yaml, a `matrix` stage expanded into one stage per combination."""
-    doc = yaml.safe_load(path.read_text())
-    out = {}
-    for name, stage in doc["stages"].items():
-        matrix = stage.get("matrix")
-        if not matrix:
-            out[name] = stage
-            continue
-        keys = list(matrix)
-        for combo in itertools.product(*(matrix[k] for k in keys)):
-            text = yaml.safe_dump({k: v for k, v in stage.items() if k != "matrix"})
-            for k, v in zip(keys, combo):
-                text = text.replace("${item.%s}" % k, str(v))
-            out[f"{name}@{'-'.join(map(str, combo))}"] = yaml.safe_load(text)
-    return out
+@dataclass(frozen=True)
+class StageDef:
+    """One expanded stage as DVC reads it: paths absolute (each stage's `wdir` applied)."""
+
+    file: str                          # the dvc.yaml it comes from, relative to the repository root
+    name: str                          # as DVC names it: train@one-hot, train_ship@numeric
+    cmd: str
+    wdir: Path
+    deps: tuple[Path, ...]             # file and folder deps (not params)
+    params: tuple[tuple[Path, str], ...]  # (params file, dotted key) per listed key
+    outs: tuple[Path, ...]             # outs, metrics and plots
+
+    @property
+    def label(self) -> str:
+        return f"{self.file}:{self.name}"
+
+
+def dvc_stages(dvc_file: str) -> dict[str, StageDef]:
+    """The stages of one dvc.yaml through DVC's own loader (vars, `foreach` and `matrix` expanded,
+    `${item}` substituted, `wdir` resolved)."""
+    from dvc.dvcfile import load_file
+    from dvc.repo import Repo
+
+    repo = Repo(str(ROOT))
+    try:
+        out = {}
+        for name, st in load_file(repo, dvc_file).stages.items():
+            params = tuple((Path(d.fs_path), key) for d in st.deps if hasattr(d, "params") for key in d.params)
+            deps = tuple(Path(d.fs_path) for d in st.deps if not hasattr(d, "params"))
+            out[name] = StageDef(dvc_file, name, st.cmd, Path(st.wdir), deps, params,
+                                 tuple(Path(o.fs_path) for o in st.outs))
+        return out
+    finally:
+        repo.close()
 
 
 # ---------------------------------------------------------------- the modules a command imports
@@ -120,15 +143,27 @@ def _parser():
     return build_parser()
 
 
-def command_handler(cmd: str) -> tuple[str, str]:
-    """(module, function) that `supernominal ...` runs for `cmd`, from the real argument parser."""
-    argv = shlex.split(cmd)
-    assert argv[0] == "supernominal", f"{cmd!r}: not a supernominal command"
+def command_modules(stage: StageDef) -> set[str]:
+    """The project modules the stage's command starts from: for `supernominal ...`, the handler the
+    real argument parser picks (module, function); for `python SCRIPT.py ...`, the script's imports."""
+    argv = shlex.split(stage.cmd)
+    if argv[0] == "python":
+        script = stage.wdir / argv[1]
+        assert script.suffix == ".py" and script.is_file(), f"{stage.label}: {argv[1]!r} is not a script"
+        tree = _parse(script)
+        return _imported(ast.walk(tree), "__main__", False)
+    assert argv[0] == "supernominal", f"{stage.label} ({stage.cmd!r}): neither supernominal nor a python script"
     try:
         args = _parser().parse_args(argv[1:])
     except SystemExit:
-        pytest.fail(f"{cmd!r}: the supernominal CLI rejects these arguments")
-    return args.func.__module__, args.func.__name__
+        pytest.fail(f"{stage.label} ({stage.cmd!r}): the supernominal CLI rejects these arguments")
+    return handler_imports(args.func.__module__, args.func.__name__)
+
+
+def command_files(stage: StageDef) -> set[Path]:
+    """Files the command runs besides project modules: a `python SCRIPT.py` stage's script."""
+    argv = shlex.split(stage.cmd)
+    return {(stage.wdir / argv[1]).resolve()} if argv[0] == "python" else set()
 
 
 def is_code(path: Path) -> bool:
@@ -137,28 +172,40 @@ def is_code(path: Path) -> bool:
     return not all(isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant) for n in body)
 
 
-def stage_modules(stage: dict) -> set[Path]:
-    module, function = command_handler(stage["cmd"])
-    names = module_closure(handler_imports(module, function))
-    return {f for f in map(module_file, names) if is_code(f)}
+def stage_modules(stage: StageDef) -> set[Path]:
+    names = module_closure(command_modules(stage))
+    return {f for f in map(module_file, names) if is_code(f)} | command_files(stage)
 
 
-def uncovered(files: set[Path], deps: list[str]) -> list[str]:
-    dep_paths = [(ROOT / d).resolve() for d in deps]
+def uncovered(files: set[Path], deps) -> list[str]:
+    dep_paths = [Path(d).resolve() for d in deps]
     return sorted(str(f.relative_to(ROOT)) for f in files
                   if not any(f == d or d in f.parents for d in dep_paths))
 
 
-STAGES = dvc_stages()
+STAGES = dvc_stages("dvc.yaml")
+SHIPPED = dvc_stages("shipped/dvc.yaml")
+ALL_STAGES = {s.label: s for s in (*STAGES.values(), *SHIPPED.values())}
 
 
-@pytest.mark.parametrize("name", sorted(STAGES))
-def test_stage_deps_cover_the_code_its_command_imports(name):
-    stage = STAGES[name]
+def test_both_files_are_read_with_their_expansions():
+    """DVC expands `matrix` (dvc.yaml's train) and `foreach` over `vars` (shipped/dvc.yaml's
+    train_ship), and resolves shipped/dvc.yaml's `wdir: ..` to the repository root."""
+    encodings = {"numeric", "one-hot", "less-than", "supported-range"}
+    assert {f"train@{e}" for e in encodings} <= set(STAGES)
+    assert {f"train_ship@{e}" for e in encodings} | {f"train_ship_x0@{e}" for e in encodings} <= set(SHIPPED)
+    assert "${" not in " ".join(s.cmd for s in ALL_STAGES.values())
+    assert {s.wdir.resolve() for s in SHIPPED.values()} == {ROOT}
+    assert ROOT / "models/one-hot.pt" in SHIPPED["train_ship@one-hot"].outs
+
+
+@pytest.mark.parametrize("label", sorted(ALL_STAGES))
+def test_stage_deps_cover_the_code_its_command_imports(label):
+    stage = ALL_STAGES[label]
     files = stage_modules(stage)
     assert any(f.name != "cli.py" for f in files), files  # the walk found the stage's own modules
-    missing = uncovered(files, stage.get("deps", []))
-    assert not missing, f"dvc.yaml stage {name!r} ({stage['cmd']}) imports {missing}, not covered by its deps"
+    missing = uncovered(files, stage.deps)
+    assert not missing, f"stage {label!r} ({stage.cmd}) imports {missing}, not covered by its deps"
 
 
 def test_the_walk_follows_lazy_imports_into_the_planners():
@@ -169,30 +216,29 @@ def test_the_walk_follows_lazy_imports_into_the_planners():
     assert not any(f.startswith("pipeline/data/") and f.endswith("generate.py") for f in files)
 
 
+def test_a_script_stage_needs_its_script_and_what_it_imports():
+    stage = SHIPPED["tracking"]
+    files = {str(f.relative_to(ROOT)) for f in stage_modules(stage)}
+    assert {"benchmarks/tracking.py", "pipeline/simulate.py"} <= files, files
+    assert "benchmarks/tracking.py" in uncovered(stage_modules(stage), [d for d in stage.deps
+                                                                        if d.name != "tracking.py"])
+
+
 def test_a_missing_dep_is_reported():
-    stage = dict(STAGES["plan"], deps=[d for d in STAGES["plan"]["deps"] if d != "pipeline/data"])
-    assert "pipeline/data/stages.py" in uncovered(stage_modules(stage), stage["deps"])
+    stage = STAGES["plan"]
+    deps = [d for d in stage.deps if d != ROOT / "pipeline/data"]
+    assert "pipeline/data/stages.py" in uncovered(stage_modules(stage), deps)
 
 
-def _lookup(doc: dict, dotted: str):
-    node = doc
-    for part in dotted.split("."):
-        if not isinstance(node, dict) or part not in node:
-            raise KeyError(dotted)
-        node = node[part]
-    return node
-
-
-@pytest.mark.parametrize("name", sorted(STAGES))
-def test_stage_params_exist_in_params_yaml(name):
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    for entry in STAGES[name].get("params", []):
-        keys = [entry] if isinstance(entry, str) else [k for f, ks in entry.items() for k in ks]
-        for key in keys:
-            try:
-                _lookup(params, key)
-            except KeyError:
-                pytest.fail(f"dvc.yaml stage {name!r} lists params {key!r}, which params.yaml lacks")
+@pytest.mark.parametrize("label", sorted(ALL_STAGES))
+def test_stage_params_exist_in_params_yaml(label):
+    stage = ALL_STAGES[label]
+    for path, key in stage.params:
+        assert path.is_file(), f"stage {label!r}: params file {path} does not exist"
+        try:
+            lookup(yaml.safe_load(path.read_text()), key)
+        except KeyError:
+            pytest.fail(f"stage {label!r} lists params {key!r}, which {path.relative_to(ROOT)} lacks")
 
 
 def test_the_label_stage_tracks_every_parameter_its_shards_record():
@@ -223,18 +269,19 @@ def test_the_label_stage_tracks_every_parameter_its_shards_record():
         b.check()
         if [a.shard_job(s) for s in range(a.n_shards)] != [b.shard_job(s) for s in range(b.n_shards)]:
             changed.add(f.name)
-    listed = {k.removeprefix("data.") for k in STAGES["label"]["params"] if isinstance(k, str)}
+    listed = {k.removeprefix("data.") for _, k in STAGES["label"].params}
     assert {"workers", "executor", "ray_address"}.isdisjoint(changed)
     assert listed == changed, (sorted(listed - changed), sorted(changed - listed))
 
 
 def test_stage_commands_name_their_folders():
-    """The data stages' folders are arguments of their commands, as DVC's deps and outs."""
+    """The data stages' folders are arguments of their commands: every data dep and every out
+    (metrics and plots included) is one of them or lies inside one."""
     for name in ("tasks", "plan", "time", "label"):
         stage = STAGES[name]
-        args = shlex.split(stage["cmd"])
-        assert "--params" in args, stage["cmd"]
-        folders = {a for a in args[2:] if re.fullmatch(r"[\w./-]+", a) and "/" in a}
-        data_deps = {d for d in stage.get("deps", []) if not d.startswith("pipeline")}
-        outs = {o if isinstance(o, str) else next(iter(o)) for o in stage["outs"]}
-        assert data_deps | outs <= folders, (name, sorted(data_deps | outs - folders))
+        args = shlex.split(stage.cmd)
+        assert "--params" in args, stage.cmd
+        folders = {(stage.wdir / a).resolve() for a in args[2:] if re.fullmatch(r"[\w./-]+", a) and "/" in a}
+        data_deps = {d for d in stage.deps if ROOT / PACKAGE not in d.parents}
+        unnamed = {p for p in data_deps | set(stage.outs) if not any(p == f or f in p.parents for f in folders)}
+        assert not unnamed, (name, sorted(map(str, unnamed)))
