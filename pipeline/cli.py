@@ -75,6 +75,9 @@ def _cmd_validate(args) -> int:
     v, bad, checked = Validator(), 0, 0
     dense = args.dense or args.require_executable
     executable, worst = 0, {}  # SPEC 8 over the valid rows: count and worst ratio of each limit
+    if args.clearance is not None and not args.clearance >= 0:
+        raise ValueError(f"--clearance must be >= 0 m, got {args.clearance}")
+    broken, nearest = 0, float("inf")  # rows closer to an obstacle than the clearance allows
     for i in range(table.num_rows):
         if not table.column("success")[i].as_py():
             continue
@@ -89,7 +92,16 @@ def _cmd_validate(args) -> int:
         if not verdict.valid:
             bad += 1
             print(f"row {i} {tid}: SPEC 6.{verdict.condition} {verdict.reason}")
-        elif dense:
+            continue
+        if args.clearance is not None:
+            from pipeline.core.clearance import keeps_clearance, min_clearance
+
+            kept = keeps_clearance(tasks[tid].obstacles, q, args.clearance)
+            nearest = min(nearest, min_clearance(tasks[tid].obstacles, q))
+            if not kept.kept:
+                broken += 1
+                print(f"row {i} {tid}: {kept.reason()}")
+        if dense:
             from pipeline.core.execution import check_executable
 
             ex = check_executable(m, t, q, qd, qdd, dynamics=v.dynamics)
@@ -109,7 +121,10 @@ def _cmd_validate(args) -> int:
               f"{worst['torque_rate'] * 1000.0:.4g} Nm/s ({worst['torque_rate']:.4g}x of 1000 Nm/s)")
     elif dense:
         print("0 of 0 valid rows executable at 1 kHz")
-    return 1 if bad or (args.require_executable and executable < valid) else 0
+    if args.clearance is not None:
+        print(f"{valid - broken} of {valid} valid rows keep {args.clearance:g} m from the obstacles (less only "
+              f"where an endpoint is closer); nearest approach {nearest:.4g} m")
+    return 1 if bad or broken or (args.require_executable and executable < valid) else 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -159,6 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also report each valid row's execution at 1 kHz (SPEC 8) and a summary")
     p.add_argument("--require-executable", action="store_true",
                    help="exit non-zero when a valid row is not executable at 1 kHz (implies --dense)")
+    p.add_argument("--clearance", type=float, metavar="M",
+                   help="also check that every valid row keeps M m from the obstacles, as the planners promise "
+                        "(less only from an obstacle an endpoint is closer to); non-zero exit when one does not")
     p.set_defaults(func=_cmd_validate)
 
     for register in _extensions():

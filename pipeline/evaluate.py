@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.core.clearance import DEFAULT_CLEARANCE_M
 from pipeline.core.tasks import Task, load_tasks, save_tasks, write_atomic
 
 PAPER = {  # figures quoted in the paper's text
@@ -37,6 +38,7 @@ class EvalParams:
     budget_s: float = 2.0
     candidates: int = 8
     workers: int = 2
+    clearance_m: float = DEFAULT_CLEARANCE_M  # every planner keeps this from the obstacles (pipeline.core.clearance)
     models: str = "models"
     sweep_tasks: int = 20
     sweep_payloads: list = field(default_factory=lambda: list(range(0, 19, 2)))
@@ -59,8 +61,8 @@ class EvalParams:
         if unknown:
             raise ValueError(f"params evaluate: unknown key(s) {unknown}")
         p = cls(**raw)
-        if p.n_tasks < 1 or p.budget_s <= 0 or any(m < 0 for m in p.payloads):
-            raise ValueError("params evaluate: n_tasks >= 1, budget_s > 0 and payloads >= 0 required")
+        if p.n_tasks < 1 or p.budget_s <= 0 or any(m < 0 for m in p.payloads) or not p.clearance_m >= 0:
+            raise ValueError("params evaluate: n_tasks >= 1, budget_s > 0, payloads >= 0 and clearance_m >= 0 required")
         for spec in p.methods:
             method_variant(spec)
         return p
@@ -112,7 +114,7 @@ def _job(args) -> list[tuple[str, float, list[dict]]]:
         base = enc.split("/")[0]
         ckpt = str(Path(p.models) / f"{base}.pt" if variant == "blind" else default_checkpoint(base, Path(p.models)))
     planner = make_planner(method, encoding=enc, checkpoint=ckpt, budget_s=p.budget_s, seed=p.seed + job_index,
-                           candidates=p.candidates)
+                           candidates=p.candidates, clearance_m=p.clearance_m)
     if variant == "random":
         planner.randomize_weights(p.seed)
     if variant:
@@ -138,6 +140,8 @@ def _read_rows(path: Path) -> list[dict]:
     for i in range(table.num_rows):
         row = {c: table.column(c)[i].as_py() for c in ("task_id", "method", "payload_kg", "success", "failure",
                                                         "plan_time_s", "max_payload_kg")}
+        for c in ("clearance_m", "min_clearance_m"):  # tables written before the clearance columns lack them
+            row[c] = table.column(c)[i].as_py() if c in table.column_names else None
         t = table.column("t")[i]
         row["t"] = None if not t.is_valid else t.values.to_numpy()
         for c in ("q", "qd", "qdd"):

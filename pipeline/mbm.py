@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
+from pipeline.core.clearance import DEFAULT_CLEARANCE_M
 from pipeline.core.tasks import load_tasks, write_atomic
 
 SCENE_ID = re.compile(r"^mbm-(?P<scene>.+)-(?P<problem>\d+)(?:-(?P<payload>[0-9.]+)kg)?$")
@@ -44,6 +45,7 @@ class MbmParams:
     budget_s: float = 2.0
     candidates: int = 8  # diffusion: samples per batch
     workers: int = 1  # planning jobs at a time (one: planning times comparable across methods)
+    clearance_m: float = DEFAULT_CLEARANCE_M  # every planner keeps this from the obstacles (pipeline.core.clearance)
     seed: int = 2025
     models: str = "models"
     record_tasks: int = 0  # MCAP recording of the first tasks of every method (0: none)
@@ -55,9 +57,10 @@ class MbmParams:
         if unknown:
             raise ValueError(f"params {section}: unknown key(s) {unknown}")
         p = cls(**raw)
-        if not p.methods or p.budget_s <= 0 or p.workers < 1 or p.candidates < 1 or p.record_tasks < 0:
-            raise ValueError(f"params {section}: methods non-empty, budget_s > 0, workers >= 1, candidates >= 1 "
-                             "and record_tasks >= 0 required")
+        if (not p.methods or p.budget_s <= 0 or p.workers < 1 or p.candidates < 1 or p.record_tasks < 0
+                or not p.clearance_m >= 0):
+            raise ValueError(f"params {section}: methods non-empty, budget_s > 0, workers >= 1, candidates >= 1, "
+                             "record_tasks >= 0 and clearance_m >= 0 required")
         from pipeline.evaluate import method_variant
 
         for spec in p.methods:
@@ -72,7 +75,7 @@ class MbmParams:
 
         return asdict(EvalParams(out=self.out, seed=self.seed, methods=list(self.methods), reference=self.reference,
                                  budget_s=self.budget_s, candidates=self.candidates, workers=self.workers,
-                                 models=self.models, record_tasks=0))
+                                 clearance_m=self.clearance_m, models=self.models, record_tasks=0))
 
 
 def scene_type(task_id: str) -> str:

@@ -7,11 +7,7 @@ Key names say which rows a statistic is over: `_all_` over every attempt, `_succ
 rows only (a failed attempt has no trajectory, so durations, path lengths and clearances exclude it).
 
 Minimum clearance is the smallest distance from the robot to any obstacle along the densified path
-(SPEC 6.7 spacing), exact by coal on the CollisionScene's geometry (the Panda's collision meshes and
-boxes, the base link excluded as in SPEC 3). Exact distances are only taken where a bound says they
-can matter: each robot geometry's bounding sphere gives a lower bound on its distance to each box at
-every densified configuration (vectorized over the path), and the pairs are evaluated exactly in
-order of that bound until the bound exceeds the smallest distance found.
+(SPEC 6.7 spacing), exact (`pipeline.core.clearance.min_clearance`).
 """
 
 from __future__ import annotations
@@ -21,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.core.scene import BASE_LINK_PREFIX, Box, densify
+from pipeline.core.clearance import min_clearance
 
 PERCENTILE = 90  # the tail statistic of planning times
 ALL_METHODS = "_all_methods"  # key of the per-payload union and static bound beside the methods
@@ -183,191 +179,15 @@ def execution_summary(verdicts: list, index=None) -> dict:
 
 # ------------------------------------------------------------------ clearance
 
-PROPAGATION_SLACK_M = 1e-7  # rounding of the motion bound (squared-norm differences), taken off the bound
-SPHERES_PER_GEOMETRY = 4  # bounding spheres per collision mesh (triangle clusters); boxes get one
-
-
-def _convex_hull(geometry):
-    """The convex hull of a mesh (coal Convex, by qhull), or the shape itself when it is convex."""
-    import coal
-
-    if not (hasattr(geometry, "num_tris") and geometry.num_tris > 0):
-        return geometry
-    verts = coal.StdVec_Vec3s()
-    verts.extend(np.array(geometry.vertices(), dtype=float))
-    return coal.Convex.convexHull(verts, False, "Qt")
-
-
-def _covering_spheres(geometry, placement, k: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Spheres (centers in the joint frame, radii) whose union contains the geometry: a mesh's triangles
-    are clustered by centroid (k-means) and each sphere contains every corner of its triangles (a
-    sphere containing a triangle's corners contains the triangle); a box gets the sphere of its corners."""
-    pad = 1e-9  # m, against rounding: the bound must never exceed the exact distance
-    if not (hasattr(geometry, "num_tris") and geometry.num_tris > 0):  # coal.Box: the hull of its corners
-        h = np.asarray(geometry.halfSide, dtype=float)
-        return placement.translation[None].copy(), np.array([np.linalg.norm(h) + pad])
-    verts = np.array(geometry.vertices(), dtype=float) @ placement.rotation.T + placement.translation
-    tris = np.array([[t[0], t[1], t[2]] for t in map(geometry.tri_indices, range(geometry.num_tris))], dtype=int)
-    corners = verts[tris]  # (T, 3, 3)
-    centroid = corners.mean(axis=1)
-    k = min(k, len(tris))
-    centers = centroid[rng.choice(len(tris), size=k, replace=False)]
-    for _ in range(20):
-        assign = np.argmin(((centroid[:, None] - centers[None]) ** 2).sum(-1), axis=1)
-        centers = np.array([centroid[assign == j].mean(0) if np.any(assign == j) else centers[j] for j in range(k)])
-    assign = np.argmin(((centroid[:, None] - centers[None]) ** 2).sum(-1), axis=1)
-    used = [j for j in range(k) if np.any(assign == j)]
-    radii = np.array([np.linalg.norm(corners[assign == j] - centers[j], axis=-1).max() + pad for j in used])
-    return centers[used], radii
-
-
-class ClearanceModel:
-    """The robot geometries that SPEC 3 checks against obstacles (the Panda's collision model without
-    the base link), each covered by a few spheres in its joint's frame (a lower bound on its distance
-    to a box), and batched forward kinematics of the revolute-z arm joints."""
-
-    def __init__(self, panda=None):
-        import pinocchio as pin
-
-        from pipeline.core.robot import load_panda
-
-        self.pin = pin
-        self.panda = panda or load_panda()
-        model = self.panda.model
-        geoms = self.panda.collision_model.geometryObjects
-        self.ids = [i for i, g in enumerate(geoms) if not g.name.startswith(BASE_LINK_PREFIX)]
-        self.shapes = [geoms[i].geometry for i in self.ids]
-        self.hulls = [_convex_hull(geoms[i].geometry) for i in self.ids]  # contain the meshes: a lower bound
-        self.parent = np.array([geoms[i].parentJoint for i in self.ids])
-        self.local = [geoms[i].placement for i in self.ids]
-        rng = np.random.default_rng(0)
-        centers, radii, owner = [], [], []
-        for g, i in enumerate(self.ids):
-            c, r = _covering_spheres(geoms[i].geometry, geoms[i].placement, SPHERES_PER_GEOMETRY, rng)
-            centers.append(c)
-            radii.append(r)
-            owner += [g] * len(r)
-        self.sphere_center = np.vstack(centers)  # (S, 3) in the parent joint's frame
-        self.sphere_radius = np.concatenate(radii)  # (S,)
-        self.sphere_geometry = np.array(owner)  # (S,) index into self.ids
-        self.sphere_joint = self.parent[self.sphere_geometry]
-        self.sphere_start = np.searchsorted(self.sphere_geometry, np.arange(len(self.ids)))  # first sphere of each
-        # farthest point of each geometry from its joint's origin (m): how far it moves when the joint turns
-        self.reach = np.maximum.reduceat(np.linalg.norm(self.sphere_center, axis=1) + self.sphere_radius,
-                                         self.sphere_start)
-        self.revolute_z = all(model.joints[j].shortname() == "JointModelRZ" for j in range(1, model.njoints))
-        self.joint_rot = np.array([model.jointPlacements[j].rotation for j in range(model.njoints)])
-        self.joint_trans = np.array([model.jointPlacements[j].translation for j in range(model.njoints)])
-        self.joint_parent = np.array(model.parents)
-        self.data = model.createData()
-
-    def joint_frames(self, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """World rotations (M, J, 3, 3) and translations (M, J, 3) of every joint (the universe first) at
-        configurations qs (M, 7): batched over M for a chain of revolute-z joints, else pinocchio's
-        forward kinematics configuration by configuration."""
-        model = self.panda.model
-        qs = np.atleast_2d(np.asarray(qs, dtype=float))
-        nj, m = model.njoints, len(qs)
-        rot = np.empty((m, nj, 3, 3))
-        trans = np.empty((m, nj, 3))
-        if not self.revolute_z:
-            for i, q in enumerate(qs):
-                self.pin.forwardKinematics(model, self.data, q)
-                for j in range(nj):
-                    rot[i, j] = self.data.oMi[j].rotation
-                    trans[i, j] = self.data.oMi[j].translation
-            return rot, trans
-        rot[:, 0], trans[:, 0] = np.eye(3), 0.0
-        c, s = np.cos(qs), np.sin(qs)
-        rz = np.zeros((m, qs.shape[1], 3, 3))
-        rz[..., 0, 0], rz[..., 0, 1], rz[..., 1, 0], rz[..., 1, 1], rz[..., 2, 2] = c, -s, s, c, 1.0
-        for j in range(1, nj):
-            pr, pt = rot[:, self.joint_parent[j]], trans[:, self.joint_parent[j]]
-            trans[:, j] = pt + pr @ self.joint_trans[j]
-            rot[:, j] = pr @ self.joint_rot[j] @ rz[:, model.joints[j].idx_q]
-        return rot, trans
-
-
-@functools.lru_cache(maxsize=1)
-def clearance_model() -> ClearanceModel:
-    return ClearanceModel()
-
-
-@functools.lru_cache(maxsize=32)
-def _box_arrays(obstacles: tuple[Box, ...]):
-    import coal
-
-    placements = [b.placement() for b in obstacles]
-    shapes = [coal.Box(*(2.0 * np.asarray(b.half_extents, dtype=float))) for b in obstacles]
-    rot = np.array([p.rotation for p in placements]).reshape(-1, 3, 3)
-    center = np.array([p.translation for p in placements]).reshape(-1, 3)
-    half = np.array([b.half_extents for b in obstacles], dtype=float).reshape(-1, 3)
-    return shapes, placements, rot, center, half
-
-
-def min_clearance(obstacles: list[Box], q: np.ndarray, model: ClearanceModel | None = None) -> float:
-    """Smallest distance (m) from the robot to any box along the densified path q (N, 7); inf without
-    obstacles. Exact coal distances on the collision geometry, where lower bounds say they can matter:
-    pairs (configuration, robot geometry, box) are taken in order of their covering spheres' distance
-    to the box; a pair's distance to the geometry's convex hull (GJK, less its tolerance) comes first,
-    the mesh's only when the hull's is below the smallest distance found. Every distance taken also
-    bounds the same pair at the other configurations (less how far the geometry moves between them);
-    a pair whose bound is at least the smallest distance found is skipped, and the walk stops once the
-    sphere bounds are."""
-    import coal
-
-    if not obstacles:
-        return float("inf")
-    model = model or clearance_model()
-    pin = model.pin
-    shapes, placements, box_rot, box_center, box_half = _box_arrays(tuple(obstacles))
-    qs = densify(np.asarray(q, dtype=float))
-    rot, trans = model.joint_frames(qs)
-    centers = trans[:, model.sphere_joint] + (rot[:, model.sphere_joint] @ model.sphere_center[:, :, None])[..., 0]
-    rel = centers[:, :, None, :] - box_center[None, None]  # (M, S, K, 3)
-    local = (rel[..., None, :] @ box_rot)[..., 0, :]  # R^T (p - c), as a row vector times R
-    outside = np.linalg.norm(np.maximum(np.abs(local) - box_half, 0.0), axis=-1)
-    sphere_bound = outside - model.sphere_radius[None, :, None]  # (M, S, K)
-    # (M, G, K): lower bound on each pair's distance, the nearest of the geometry's spheres (stored in runs)
-    bound = np.minimum.reduceat(sphere_bound, model.sphere_start, axis=1)
-    order = np.argsort(bound, axis=None)
-    first_bound = bound.ravel().copy()
-    best = np.inf
-    request, result = coal.DistanceRequest(), coal.DistanceResult()
-    n_geom, n_box = bound.shape[1], bound.shape[2]
-    box_tf = [coal.Transform3s(pl.rotation, pl.translation) for pl in placements]
-    rot_flat = rot.reshape(len(qs), -1, 9)
-    origin_sq = (trans**2).sum(axis=-1)
-    for idx in order:
-        if first_bound[idx] >= best:
-            break
-        m, rest = divmod(int(idx), n_geom * n_box)
-        g, k = divmod(rest, n_box)
-        if bound[m, g, k] >= best:
-            continue
-        j = model.parent[g]
-        oMg = pin.SE3(rot[m, j], trans[m, j]) * model.local[g]
-        tf = coal.Transform3s(oMg.rotation, oMg.translation)
-        result.clear()  # the convex hull first: GJK on it is cheaper than the mesh's BVH, and never farther
-        d = float(coal.distance(model.hulls[g], tf, shapes[k], box_tf[k], request, result)) - request.gjk_tolerance
-        if d < best:
-            result.clear()
-            d = float(coal.distance(model.shapes[g], tf, shapes[k], box_tf[k], request, result))
-            best = min(best, d)
-        # every point of geometry g lies within reach[g] of joint j's origin: between configurations it
-        # moves at most |o' - o| + |R' - R| reach, with |R' - R| (spectral) = sqrt(3 - trace(R^T R'))
-        turn = np.sqrt(np.maximum(3.0 - rot_flat[:, j] @ rot_flat[m, j], 0.0))
-        shift = np.sqrt(np.maximum(origin_sq[:, j] + origin_sq[m, j] - 2.0 * (trans[:, j] @ trans[m, j]), 0.0))
-        np.maximum(bound[:, g, k], d - shift - turn * model.reach[g] - PROPAGATION_SLACK_M, out=bound[:, g, k])
-    return best
-
-
 def clearances(rows: list[dict], tasks: dict) -> np.ndarray:
-    """Minimum clearance of each row (NaN for failed rows)."""
+    """Minimum clearance of each row (NaN for failed rows): the table's `min_clearance_m` where the row
+    has one, else computed."""
     out = np.full(len(rows), np.nan)
     for i, r in enumerate(rows):
         if r["success"]:
-            out[i] = min_clearance(tasks[r["task_id"]].obstacles, r["q"])
+            known = r.get("min_clearance_m")
+            out[i] = known if known is not None and not np.isnan(known) else min_clearance(
+                tasks[r["task_id"]].obstacles, r["q"])
     return out
 
 

@@ -62,11 +62,19 @@ def _set_state(state, q) -> None:
         state[i] = float(q[i])
 
 
-def plan_path(task: Task, config: PlannerConfig = PlannerConfig(), scene: CollisionScene | None = None) -> PlannedPath:
-    """RRTConnect from task.start to task.goal against the task's obstacles (inflated by clearance)."""
-    scene = scene or CollisionScene(list(task.obstacles), margin=config.clearance_m)
-    if scene.margin > 0 and (scene.in_collision(task.start) or scene.in_collision(task.goal)):
-        scene = CollisionScene(list(task.obstacles))  # endpoints inside the clearance: plan without it
+def plan_path(task: Task, config: PlannerConfig = PlannerConfig(), scene: CollisionScene | None = None,
+              inflation: np.ndarray | None = None) -> PlannedPath:
+    """RRTConnect from task.start to task.goal against the task's obstacles: each box inflated by
+    `inflation` (K,) (the planners': `core.clearance.planning_inflation`), or by default all of them by
+    `config.clearance_m`, unless an endpoint is then in collision (the data stages' planning), or
+    against a given `scene`."""
+    if scene is None:
+        if inflation is None:
+            scene = CollisionScene(list(task.obstacles), margin=config.clearance_m)
+        else:
+            scene = CollisionScene([b.inflated(float(e)) for b, e in zip(task.obstacles, inflation)])
+    if (scene.margin > 0 or inflation is not None) and (scene.in_collision(task.start) or scene.in_collision(task.goal)):
+        scene = CollisionScene(list(task.obstacles))  # an endpoint in an inflated box: plan without them
     if scene.in_collision(task.start):
         return PlannedPath(None, 0, "start in collision")
     if scene.in_collision(task.goal):

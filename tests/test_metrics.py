@@ -10,7 +10,8 @@ import pytest
 from pipeline.core.robot import load_panda
 from pipeline.core.scene import BASE_LINK_PREFIX, Box, densify
 from pipeline.core.tasks import Task
-from pipeline.metrics import min_clearance, motion_summary, paired, path_length, static_bound, union_success
+from pipeline.core.clearance import min_clearance
+from pipeline.metrics import motion_summary, paired, path_length, static_bound, union_success
 
 READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 OTHER = np.array([0.5, -0.3, 0.1, -2.0, 0.05, 1.9, -0.4])

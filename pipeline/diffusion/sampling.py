@@ -385,7 +385,8 @@ class DiffusionPlanner(Planner):
                                              sampled_durations(raw), avoid_until=None if is_first else deadline)
             for candidate in candidates:
                 tried += 1
-                accepted = candidate if isinstance(candidate, str) else self.refiner.accept(task, candidate)
+                accepted = (candidate if isinstance(candidate, str)
+                            else self.refiner.accept(task, candidate, self.clearance_m))
                 if not isinstance(accepted, str):  # valid, and executable at 1 kHz
                     return PlanOutcome(accepted, "", {"candidates": tried})
                 last = accepted

@@ -1,7 +1,8 @@
 """Stage `plan`: every method behind one command, one SPEC section 5 row per task.
 
     supernominal plan TASKS.json --method diffusion-ddim|diffusion-ddpm|plan-filter|toppra-torque|slsqp|kinodynamic-rrt|ompl-refine|toppra-torque-jerk
-                      [--encoding E] [--checkpoint PATH] [--random-weights SEED] [--budget S] [--payload KG]
+                      [--encoding E] [--checkpoint PATH] [--random-weights SEED] [--budget S] [--clearance M]
+                      [--payload KG]
                       [--record DIR] --out OUT.parquet
 """
 
@@ -12,6 +13,7 @@ from pathlib import Path
 
 import pyarrow as pa
 
+from pipeline.core.clearance import DEFAULT_CLEARANCE_M
 from pipeline.planners.base import Planner, run_task
 
 METHODS = ("diffusion-ddim", "diffusion-ddpm", "plan-filter", "toppra-torque", "slsqp", "kinodynamic-rrt", "ompl-refine",
@@ -19,7 +21,18 @@ METHODS = ("diffusion-ddim", "diffusion-ddpm", "plan-filter", "toppra-torque", "
 
 
 def make_planner(method: str, *, encoding: str = "one-hot", checkpoint: str | None = None,
-                 budget_s: float = 10.0, seed: int = 0, candidates: int | None = None, **sampler_kw) -> Planner:
+                 budget_s: float = 10.0, seed: int = 0, candidates: int | None = None,
+                 clearance_m: float = DEFAULT_CLEARANCE_M, **sampler_kw) -> Planner:
+    """The planner of `method`, keeping `clearance_m` from the obstacles (`pipeline.core.clearance`)."""
+    if not clearance_m >= 0:
+        raise ValueError(f"clearance must be >= 0 m, got {clearance_m}")
+    planner = _make_planner(method, encoding, checkpoint, budget_s, seed, candidates, **sampler_kw)
+    planner.clearance_m = float(clearance_m)
+    return planner
+
+
+def _make_planner(method: str, encoding: str, checkpoint: str | None, budget_s: float, seed: int,
+                  candidates: int | None, **sampler_kw) -> Planner:
     if method in ("diffusion-ddim", "diffusion-ddpm"):
         from dataclasses import fields, replace
 
@@ -74,7 +87,8 @@ def plan_tasks(planner: Planner, tasks, progress: bool = True) -> list[dict]:
 def rows_table(rows: list[dict]) -> pa.Table:
     from pipeline.shards import TRAJECTORY_FIELDS, rows_to_table
 
-    schema = pa.schema(TRAJECTORY_FIELDS + [pa.field("info", pa.string())])
+    schema = pa.schema(TRAJECTORY_FIELDS + [pa.field("clearance_m", pa.float64()), pa.field("min_clearance_m", pa.float64()),
+                                            pa.field("info", pa.string())])
     return rows_to_table([{**r, "info": json.dumps(r.get("info", {}))} for r in rows], schema)
 
 
@@ -89,6 +103,9 @@ def register_cli(sub) -> None:
     p.add_argument("--random-weights", type=int, metavar="SEED",
                    help="diffusion: the networks' weights replaced by random ones drawn with SEED (the ablation of training)")
     p.add_argument("--budget", type=float, default=10.0, help="time budget per task in seconds (default 10)")
+    p.add_argument("--clearance", type=float, default=DEFAULT_CLEARANCE_M, metavar="M",
+                   help="distance in m every returned path keeps from the obstacles, less only from an obstacle "
+                        f"an endpoint is itself closer to, where it comes no closer than that endpoint (default {DEFAULT_CLEARANCE_M:g})")
     p.add_argument("--payload", type=float, help="override every task's payload_kg")
     p.add_argument("--candidates", type=int, help="diffusion: samples per batch (best-of-K)")
     p.add_argument("--guidance-beta", type=float, help="diffusion: collision-guidance weight (default 0.05)")
@@ -107,6 +124,8 @@ def _cmd_plan(args) -> int:
 
     if args.budget <= 0:
         raise ValueError(f"--budget must be > 0 s, got {args.budget}")
+    if not args.clearance >= 0:
+        raise ValueError(f"--clearance must be >= 0 m, got {args.clearance}")
     if args.payload is not None and args.payload < 0:
         raise ValueError(f"--payload must be >= 0 kg, got {args.payload}")
     if args.candidates is not None and args.candidates < 1:
@@ -129,7 +148,7 @@ def _cmd_plan(args) -> int:
     elif args.random_weights is not None:
         raise ValueError(f"--random-weights applies to diffusion methods, not {args.method}")
     planner = make_planner(args.method, encoding=args.encoding, checkpoint=checkpoint, budget_s=args.budget,
-                           seed=args.seed, candidates=args.candidates, **sampler_kw)
+                           seed=args.seed, candidates=args.candidates, clearance_m=args.clearance, **sampler_kw)
     if args.random_weights is not None:
         planner.randomize_weights(args.random_weights)
     rows = plan_tasks(planner, tasks)

@@ -3,6 +3,10 @@
 A planner turns a task into a trajectory (or a failure) before its deadline; planners that retry
 may call the project's Validator to decide whether to keep trying. The runner's own final check
 sets `success`: no method can report a trajectory the validator rejects.
+
+Every planner also keeps a clearance (`Planner.clearance_m`, `pipeline.core.clearance`): it returns
+only paths that stay that far from every obstacle (less, only from an obstacle an endpoint is itself
+closer to). The runner holds each planner to it: a row that breaks it is a failure, never a success.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pipeline.core.clearance import DEFAULT_CLEARANCE_M, keeps_clearance, min_clearance
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator, Verdict
 
@@ -38,6 +43,7 @@ class Planner:
 
     name: str = "planner"
     time_budget_s: float = 10.0
+    clearance_m: float = DEFAULT_CLEARANCE_M  # the clearance its paths keep (pipeline.core.clearance)
 
     def plan(self, task: Task, deadline: float) -> PlanOutcome:  # pragma: no cover - interface
         raise NotImplementedError
@@ -48,7 +54,9 @@ class Planner:
 
 def run_task(planner: Planner, task: Task, validator: Validator) -> dict:
     """One SPEC section 5 row: plan_time_s runs from the task to the first returned trajectory,
-    the validation included; success is the validator's verdict at the task's payload."""
+    the validation included; success is the validator's verdict at the task's payload, for a
+    trajectory that keeps the planner's clearance. Beside the SPEC columns: `clearance_m` (what the
+    planner promised) and `min_clearance_m` (the exact minimum along a valid row's densified path)."""
     t0 = time.perf_counter()
     try:
         outcome = planner.plan(task, t0 + planner.time_budget_s)
@@ -60,13 +68,20 @@ def run_task(planner: Planner, task: Task, validator: Validator) -> dict:
         verdict = validator.check(task, traj.t, traj.q, traj.qd, traj.qdd)
     elapsed = time.perf_counter() - t0
     success = bool(verdict is not None and verdict.valid)
-    failure = "" if success else (outcome.failure or (f"SPEC 6.{verdict.condition}: {verdict.reason}" if verdict else "no trajectory"))
+    failure = "" if success else (outcome.failure or (f"SPEC 6.{verdict.condition}: {verdict.reason}"
+                                                      if verdict is not None else "no trajectory"))
+    if success:  # the planner's own promise, re-checked outside its planning time
+        kept = keeps_clearance(task.obstacles, traj.q, planner.clearance_m)
+        if not kept.kept:
+            success, failure = False, f"{planner.name} broke its clearance: {kept.reason()}"
     return {
         "task_id": task.id, "method": planner.name, "payload_kg": float(task.payload_kg), "success": success,
         "failure": failure, "plan_time_s": elapsed,
         "t": None if traj is None else np.asarray(traj.t), "q": None if traj is None else np.asarray(traj.q),
         "qd": None if traj is None else np.asarray(traj.qd), "qdd": None if traj is None else np.asarray(traj.qdd),
         "max_payload_kg": (verdict.max_payload_kg if verdict is not None and verdict.max_payload_kg is not None else float("nan")),
+        "clearance_m": float(planner.clearance_m),
+        "min_clearance_m": min_clearance(task.obstacles, traj.q) if success else float("nan"),
         "info": outcome.info,
     }
 
@@ -100,22 +115,27 @@ def endpoint_failure(task: Task, scene, dynamics, torque_scale: float = 1.0) -> 
 
 
 def plan_with_path_retries(task: Task, planner_config, deadline: float, dynamics,
-                           trajectory_of: Callable[[np.ndarray], tuple["Trajectory | None", str]]) -> PlanOutcome:
+                           trajectory_of: Callable[[np.ndarray], tuple["Trajectory | None", str]],
+                           clearance_m: float = DEFAULT_CLEARANCE_M) -> PlanOutcome:
     """The OMPL-based planners' loop: RRTConnect paths of `task` (`pipeline.plan.plan_path` with
-    `planner_config`) one after the other, each made a trajectory by `trajectory_of(waypoints)`, which
-    returns (trajectory, "") or (None, why not), until one is returned or `deadline`
-    (time.perf_counter) passes. Stops at once when the endpoints cannot hold the payload or when a
-    path cannot start (start or goal in collision): no retry can help then."""
+    `planner_config`, each box inflated by `planner_config.clearance_m` and at least `clearance_m`,
+    less where an endpoint is closer) one after the other, each made a trajectory by
+    `trajectory_of(waypoints)`, which returns (trajectory, "") or (None, why not), until one that keeps
+    `clearance_m` is returned or `deadline` (time.perf_counter) passes. Stops at once when the
+    endpoints cannot hold the payload or when a path cannot start (start or goal in collision): no
+    retry can help then."""
+    from pipeline.core.clearance import planning_inflation
     from pipeline.plan import plan_path  # OMPL only for the planners that use it
 
     last = "no attempt within the budget"
     static = endpoint_payload_failure(task, dynamics)
     if static:
         return PlanOutcome(None, static, {"attempts": 0})
+    inflation = planning_inflation(task.obstacles, task.start, task.goal, max(planner_config.clearance_m, clearance_m))
     for attempt in itertools.count(1):
         if time.perf_counter() >= deadline:
             return PlanOutcome(None, f"budget exhausted after {attempt - 1} attempts ({last})", {"attempts": attempt - 1})
-        path = plan_path(task, planner_config)
+        path = plan_path(task, planner_config, inflation=inflation)
         if path.waypoints is None:
             last = f"plan: {path.failure}"
             if "collision" in path.failure:
@@ -123,5 +143,8 @@ def plan_with_path_retries(task: Task, planner_config, deadline: float, dynamics
             continue
         trajectory, why = trajectory_of(path.waypoints)
         if trajectory is not None:
-            return PlanOutcome(trajectory, "", {"attempts": attempt})
+            kept = keeps_clearance(task.obstacles, trajectory.q, clearance_m)
+            if kept.kept:
+                return PlanOutcome(trajectory, "", {"attempts": attempt})
+            why = kept.reason()
         last = why

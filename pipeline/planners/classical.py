@@ -33,7 +33,8 @@ class _OmplToppra(Planner):
     def plan(self, task: Task, deadline: float) -> PlanOutcome:
         cfg = TimingConfig(samples=self.samples, limit_scale=self.limit_scale)
         return plan_with_path_retries(task, self.planner_config, deadline, self.dynamics,
-                                      lambda waypoints: self._validated(task, waypoints, cfg))
+                                      lambda waypoints: self._validated(task, waypoints, cfg),
+                                      clearance_m=self.clearance_m)
 
     def _validated(self, task: Task, waypoints, cfg: TimingConfig):
         """(trajectory, '') of a planned path that the validator accepts, or (None, the reason)."""

@@ -6,7 +6,8 @@ trajectory between two nodes (`Ruckig.calculate(inp, traj)`), under the velocity
 fails). An edge is accepted when, sampled every `edge_dt` s (samples and interval midpoints), its
 positions stay within the limits (exactly: Ruckig's position extrema), its torque at the payload
 (`PayloadDynamics.affine_torque`) stays within `torque_scale` x tau_max, and its configurations
-(densified to 0.05 rad) are collision-free against the obstacles inflated by `clearance_m`.
+(densified to 0.05 rad) are collision-free against the obstacles inflated by `plan_margin_m` (and at
+least the clearance the planner keeps, less near an endpoint: `core.clearance.inflated_obstacles`).
 
 Sampling is goal-biased: with probability `goal_bias` the nearest node is connected all the way to
 the goal at rest; otherwise a random state (q uniform in the limits, qd zero or small random) is
@@ -24,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig, Trajectory as RuckigTrajectory
 
+from pipeline.core.clearance import inflated_obstacles, keeps_clearance
 from pipeline.core.dynamics import PayloadDynamics, sample_and_midpoint_states
 from pipeline.core.robot import NDOF, Q_MAX, Q_MIN, QD_MAX, QDD_MAX, TAU_MAX
 from pipeline.core.scene import CollisionScene, densify
@@ -53,7 +55,7 @@ class KinodynamicRrt(Planner):
 
     def __init__(self, time_budget_s: float = 10.0, seed: int = 0, velocity_scale: float = 0.9,
                  acceleration_scales: tuple[float, ...] = (0.85, 0.45, 0.2), jerk_factor: float = 10.0,
-                 torque_scale: float = 0.95, clearance_m: float = 0.01, goal_bias: float = 0.2,
+                 torque_scale: float = 0.95, plan_margin_m: float = 0.01, goal_bias: float = 0.2,
                  step_rad: float = 0.8, node_velocity_scale: float = 0.3, edge_dt: float = 0.01,
                  sample_dt: float = 0.02, min_samples: int = 64, max_samples: int = 256,
                  max_nodes: int = 20_000):
@@ -63,7 +65,7 @@ class KinodynamicRrt(Planner):
         self.acceleration_scales = tuple(acceleration_scales)
         self.jerk_factor = jerk_factor
         self.torque_scale = torque_scale
-        self.clearance_m = clearance_m
+        self.plan_margin_m = plan_margin_m
         self.goal_bias = goal_bias
         self.step_rad = step_rad
         self.node_velocity_scale = node_velocity_scale
@@ -178,9 +180,10 @@ class KinodynamicRrt(Planner):
         if failure:
             return PlanOutcome(None, failure, counters)
 
-        scene = CollisionScene(list(task.obstacles), margin=self.clearance_m)
+        margin = max(self.plan_margin_m, self.clearance_m)
+        scene = CollisionScene(inflated_obstacles(task.obstacles, start, goal, margin))
         if scene.in_collision(start) or scene.in_collision(goal):
-            scene = check_scene  # endpoints inside the clearance: plan without it
+            scene = check_scene  # an endpoint in an inflated box: plan without them
 
         nodes = [_Node(start, zero.copy(), -1, None)]
         qs = [start]
@@ -243,10 +246,11 @@ class KinodynamicRrt(Planner):
                 traj.q[0], traj.q[-1] = start, goal  # exact already, up to rounding
                 counters["validations"] += 1
                 verdict = self.validator.check(task, traj.t, traj.q, traj.qd, traj.qdd, scene=check_scene)
-                if verdict.valid:
+                kept = keeps_clearance(task.obstacles, traj.q, self.clearance_m) if verdict.valid else None
+                if kept is not None and kept.kept:
                     info = dict(counters, duration_s=total, samples=n, path_edges=len(edges))
                     return PlanOutcome(traj, "", info)
-                last = f"SPEC 6.{verdict.condition}: {verdict.reason}"
+                last = kept.reason() if kept is not None else f"SPEC 6.{verdict.condition}: {verdict.reason}"
             banned_goal_parents.add(near)
 
         reason = "node limit reached" if len(nodes) >= self.max_nodes else "budget exhausted"

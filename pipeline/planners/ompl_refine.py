@@ -71,7 +71,8 @@ class OmplRefine(Planner):
 
     def plan(self, task: Task, deadline: float) -> PlanOutcome:
         return plan_with_path_retries(task, self.config.planner, deadline, self.dynamics,
-                                      lambda waypoints: self._refined(task, waypoints))
+                                      lambda waypoints: self._refined(task, waypoints),
+                                      clearance_m=self.clearance_m)
 
     def _refined(self, task: Task, waypoints: np.ndarray):
         """(trajectory, '') of a planned path through the refiner, valid and executable at 1 kHz, or
@@ -81,7 +82,8 @@ class OmplRefine(Planner):
             return None, "plan: the path has no length"
         last = "refine: no candidate"
         for candidate in self.refiner.refine(task, q[None]):
-            accepted = candidate if isinstance(candidate, str) else self.refiner.accept(task, candidate)
+            accepted = (candidate if isinstance(candidate, str)
+                        else self.refiner.accept(task, candidate, self.clearance_m))
             if not isinstance(accepted, str):  # valid, and executable at 1 kHz
                 return accepted, ""
             last = accepted

@@ -18,7 +18,7 @@ the plain blend. Inequality constraints on collocation grids:
 - torque at the payload, |tau0 + m b| <= `torque_scale` tau_max, with the analytic Jacobian from
   Pinocchio's RNEA derivatives (of the arm with the payload appended) plus the friction derivative;
 - collision: per collocation configuration and per robot link, the coal distance to the nearest
-  obstacle (the table included) minus `clearance_m`, clipped at `activation_m`, linearized through
+  obstacle (the table included) minus `plan_margin_m`, clipped at `activation_m`, linearized through
   the witness point's Jacobian (the formulation of the paper's SLSQP baseline). Self-collision is
   left to the final validation.
 
@@ -48,6 +48,7 @@ import pinocchio as pin
 from scipy.interpolate import BSpline
 from scipy.optimize import minimize
 
+from pipeline.core.clearance import inflated_obstacles, keeps_clearance
 from pipeline.core.dynamics import PayloadDynamics
 from pipeline.core.robot import (FRICTION_PHI1, FRICTION_PHI2, FRICTION_PHI3, NDOF, Q_MAX, Q_MIN, QD_MAX,
                                  QDD_MAX, TAU_MAX)
@@ -206,7 +207,7 @@ class SlsqpPlanner(Planner):
     def __init__(self, time_budget_s: float = 10.0, samples: int = 64, knots: int = 12,
                  durations: tuple[float, ...] = (1.5, 2.5, 4.0, 6.0), collocation: int = 40,
                  collision_step_rad: float = 0.12, velocity_scale: float = 0.95, acceleration_scale: float = 0.9,
-                 torque_scale: float = 0.95, clearance_m: float = 0.015, activation_m: float = 0.06,
+                 torque_scale: float = 0.95, plan_margin_m: float = 0.015, activation_m: float = 0.06,
                  maxiter: int = 100, ftol: float = 1e-3, check_every: int = 4, ompl_iterations: int = 5000):
         self.time_budget_s = time_budget_s
         self.samples = samples
@@ -215,7 +216,7 @@ class SlsqpPlanner(Planner):
         self.collocation = collocation
         self.collision_step_rad = collision_step_rad
         self.velocity_scale, self.acceleration_scale, self.torque_scale = velocity_scale, acceleration_scale, torque_scale
-        self.clearance_m, self.activation_m = clearance_m, activation_m
+        self.plan_margin_m, self.activation_m = plan_margin_m, activation_m
         self.maxiter, self.ftol, self.check_every = maxiter, ftol, check_every
         self.ompl_iterations = ompl_iterations
         self.dynamics = PayloadDynamics()
@@ -245,7 +246,8 @@ class SlsqpPlanner(Planner):
         from pipeline.plan import PlannerConfig, arc_length_spline, plan_path
 
         ou.setLogLevel(ou.LogLevel.LOG_ERROR)
-        path = plan_path(task, PlannerConfig(max_iterations=self.ompl_iterations, clearance_m=self.clearance_m))
+        path = plan_path(task, PlannerConfig(max_iterations=self.ompl_iterations,
+                                                   clearance_m=max(self.plan_margin_m, self.clearance_m)))
         if path.waypoints is None:
             return np.zeros((k, NDOF)), f"straight line (OMPL: {path.failure})"
         spline = arc_length_spline(path.waypoints)
@@ -368,7 +370,7 @@ class SlsqpPlanner(Planner):
         def clearance_fun(x):
             if time.perf_counter() > deadline:
                 raise _Deadline
-            return (clearance_terms(x)["d"] - self.clearance_m).ravel() / self.activation_m
+            return (clearance_terms(x)["d"] - self.plan_margin_m).ravel() / self.activation_m
 
         def clearance_jac(x):
             g = clearance_terms(x)["g"]  # (n_c, G, 7)
@@ -447,7 +449,8 @@ class SlsqpPlanner(Planner):
         if failure:
             return PlanOutcome(None, failure, info)
 
-        plan_scene = CollisionScene(list(task.obstacles), margin=self.clearance_m)
+        margin = max(self.plan_margin_m, self.clearance_m)
+        plan_scene = CollisionScene(inflated_obstacles(task.obstacles, start, goal, margin))
         c0, guess = self._initial_guess(task, plan_scene)
         info["initial_guess"] = guess
         clearance = _Clearance(check_scene, self.activation_m)
@@ -471,10 +474,12 @@ class SlsqpPlanner(Planner):
             traj, c, status, iters, verdict = self._solve(task, duration, c0, clearance, rung_deadline, check_scene)
             info["solves"] += 1
             info["iterations"] += iters
-            if traj is not None:
+            kept = keeps_clearance(task.obstacles, traj.q, self.clearance_m) if traj is not None else None
+            if kept is not None and kept.kept:
                 info.update(duration_s=duration, slsqp_status=status, jerk_cost=self.jerk_cost(task, c, duration))
                 return PlanOutcome(traj, "", info)
-            last = f"T={duration:g} s: SLSQP '{status}', SPEC 6.{verdict.condition}: {verdict.reason}"
+            last = (f"T={duration:g} s: SLSQP '{status}', " + (kept.reason() if kept is not None
+                                                               else f"SPEC 6.{verdict.condition}: {verdict.reason}"))
             # warm start the next (longer, easier) rung from this shape if it is a usable path
             q = self._sample(task, c, duration).q
             if np.all((q >= Q_MIN) & (q <= Q_MAX)) and not np.any(plan_scene.in_collision_batch(densify(q))):

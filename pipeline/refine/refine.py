@@ -10,8 +10,9 @@ normalized time (positions, optionally with the sampler's own velocities and acc
 4. the timing at the target payload (`timing.py`): uniform, or time-optimal (by default only for the
    candidate being accepted: the others are screened with the uniform timing).
 
-`Refiner.accept` then decides on a candidate: SPEC 6 valid and executable at 1 kHz (SPEC 8), slowed
-down uniformly where that makes it executable (`executable.py`).
+`Refiner.accept` then decides on a candidate: SPEC 6 valid, keeping the planner's clearance from the
+obstacles (`pipeline.core.clearance`), and executable at 1 kHz (SPEC 8), slowed down uniformly where
+that makes it executable (`executable.py`).
 
 Stages 1 and 2 run on the whole batch at once; each candidate is screened and timed only when the
 caller reaches it, so a planner that takes the first valid candidate pays for one.
@@ -24,6 +25,7 @@ from collections.abc import Iterator
 import numpy as np
 import torch
 
+from pipeline.core.clearance import DEFAULT_CLEARANCE_M, keeps_clearance
 from pipeline.core.dynamics import PayloadDynamics
 from pipeline.core.spheres import TorchPanda
 from pipeline.core.tasks import Task
@@ -95,10 +97,11 @@ class Refiner:
             return (self._timed(task, q[i], dq[i], ddq[i], durations[i]) for i in range(len(q)))
         return self._avoiding(task, q, dq, ddq, durations, avoid_until)
 
-    def accept(self, task: Task, candidate: Trajectory) -> Trajectory | str:
-        """The candidate as it will be returned, when it is SPEC 6 valid and (with
-        `config.require_executable`) executable at 1 kHz, slowed down uniformly where that makes it so
-        (`executable.executable_candidate`); otherwise the reason it is dropped, naming the SPEC section.
+    def accept(self, task: Task, candidate: Trajectory, clearance_m: float = DEFAULT_CLEARANCE_M) -> Trajectory | str:
+        """The candidate as it will be returned, when it is SPEC 6 valid, keeps `clearance_m` from the
+        obstacles (`pipeline.core.clearance`) and (with `config.require_executable`) is executable at
+        1 kHz, slowed down uniformly where that makes it so (`executable.executable_candidate`);
+        otherwise the reason it is dropped, naming the SPEC section or the clearance.
         With the time-optimal timing at acceptance (`config.time_optimal_stage`), the candidate's path is
         first timed time-optimally (from rest to rest, as short as the limits allow) and that timing is
         returned when it is shorter and passes the same checks."""
@@ -107,19 +110,22 @@ class Refiner:
             if isinstance(optimal, Trajectory) and optimal.t[-1] < candidate.t[-1]:
                 # its own final check ran SPEC 6 and SPEC 8 on these very arrays: both verdicts below
                 # come from the validator's and the execution check's memos
-                accepted = self._accepted(task, optimal)
+                accepted = self._accepted(task, optimal, clearance_m)
                 if not isinstance(accepted, str):
                     return accepted
-        return self._accepted(task, candidate)
+        return self._accepted(task, candidate, clearance_m)
 
     def _optimal_at_acceptance(self) -> bool:
         cfg = self.config
         return cfg.timing == "time-optimal" and cfg.retime and cfg.time_optimal_stage == "accept"
 
-    def _accepted(self, task: Task, candidate: Trajectory) -> Trajectory | str:
+    def _accepted(self, task: Task, candidate: Trajectory, clearance_m: float) -> Trajectory | str:
         verdict = self.validator.check(task, candidate.t, candidate.q, candidate.qd, candidate.qdd)
         if not verdict.valid:
             return f"SPEC 6.{verdict.condition}: {verdict.reason}"
+        kept = keeps_clearance(task.obstacles, candidate.q, clearance_m)
+        if not kept.kept:
+            return kept.reason()
         if not self.config.require_executable:
             return candidate
         return executable_candidate(task, candidate, self.dynamics, self.validator, self.config.execution_rounds,
