@@ -1,9 +1,14 @@
 """Differentiable sphere model of the Panda in torch, for collision guidance of sampled trajectories.
 
 Forward kinematics uses the joint placements of the Pinocchio model (all seven joints revolute about
-their local z axis); each link's collision mesh (coal BVH vertices) is covered by a few spheres
-fitted by k-means, radius = farthest vertex of the cluster. The cost is the squared penetration of
-the spheres into the box obstacles (signed point-box distance), zero when clear by `margin`.
+their local z axis). Each link's collision geometry is covered by a few spheres whose union contains
+every one of its triangles (a coal BVH mesh's, or the 12 of a box), not only its vertices: the
+triangles are subdivided finely, the sphere centers fitted on those points, and each radius padded
+by how far a point of a triangle can lie from the nearest of them (`covering_spheres`). A box that
+the exact check (coal, `core.scene`) finds touching a link therefore overlaps one of its spheres:
+the model is conservative, and its distance to a box is a lower bound of the exact one. The cost is
+the squared penetration of the spheres into the box obstacles (signed point-box distance), zero
+when clear by `margin`.
 """
 
 from __future__ import annotations
@@ -19,32 +24,86 @@ from pipeline.core.scene import BASE_LINK_PREFIX, Box
 SPHERES_PER_LINK = {"panda_link1": 3, "panda_link2": 3, "panda_link3": 3, "panda_link4": 3, "panda_link5": 4,
                     "panda_link6": 3, "panda_link7": 2, "panda_hand": 4, "panda_leftfinger": 1, "panda_rightfinger": 1}
 
+SAMPLE_SPACING_M = 0.01  # longest edge of the sub-triangles whose corners stand for a link's surface
+FIT_POINTS = 1000  # surface points per link that the centers are fitted on (the radii use them all)
+RADIUS_PAD_M = 1e-6  # added to every radius: float32 forward kinematics must not undo the containment
 
-def _kmeans(points: np.ndarray, k: int, rng: np.random.Generator, iters: int = 25) -> tuple[np.ndarray, np.ndarray]:
-    centers = points[rng.choice(len(points), size=k, replace=False)]
-    for _ in range(iters):
-        assign = np.argmin(((points[:, None] - centers[None]) ** 2).sum(-1), axis=1)
-        centers = np.array([points[assign == j].mean(0) if np.any(assign == j) else centers[j] for j in range(k)])
-    assign = np.argmin(((points[:, None] - centers[None]) ** 2).sum(-1), axis=1)
-    radii = np.array([np.linalg.norm(points[assign == j] - centers[j], axis=1).max() if np.any(assign == j) else 0.0
-                      for j in range(k)])
-    return centers, radii
+_BOX_TRIANGLES = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                           [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])  # of _box_corners
 
 
-def _geometry_points(geom) -> np.ndarray:
+def _box_corners(half_extents) -> np.ndarray:
+    """(8, 3) corners of a centered box, index = 4 sx + 2 sy + sz with s = 0 for -, 1 for +."""
+    return np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * np.asarray(half_extents)
+
+
+def geometry_triangles(geom) -> np.ndarray:
+    """(T, 3, 3) triangle corners of a pinocchio GeometryObject in its parent joint's frame: a coal
+    BVH mesh's triangles, or the 12 surface triangles of a coal.Box."""
     g = geom.geometry
-    if hasattr(g, "num_vertices") and g.num_vertices > 0:
-        pts = np.array(g.vertices())
-    else:  # coal.Box: its 8 corners
-        h = np.asarray(g.halfSide)
-        pts = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+    if hasattr(g, "num_tris") and g.num_tris > 0:
+        verts = np.array(g.vertices(), dtype=float)
+        tris = np.array([[t[0], t[1], t[2]] for t in map(g.tri_indices, range(g.num_tris))], dtype=int)
+    else:  # coal.Box
+        verts, tris = _box_corners(g.halfSide), _BOX_TRIANGLES
     m = geom.placement
-    return pts @ m.rotation.T + m.translation
+    return verts[tris] @ m.rotation.T + m.translation
+
+
+def surface_points(corners: np.ndarray, spacing: float) -> tuple[np.ndarray, float]:
+    """Corners of a regular subdivision of every triangle of corners (T, 3, 3) into sub-triangles whose
+    longest edge is at most `spacing`, and `reach`: every point of every triangle lies within `reach`
+    of one of them. (Each point of a triangle with longest edge e is within e / sqrt(3) of one of its
+    corners: the point farthest from all three is the circumcenter when the triangle is acute, and
+    the circumradius is then at most e / sqrt(3), the angle opposite e being at least 60 degrees;
+    otherwise it lies on a side, within half that side of one of its ends.)"""
+    edge = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=-1).max(axis=-1)
+    splits = np.maximum(1, np.ceil(edge / spacing)).astype(int)
+    points = []
+    for n in np.unique(splits):
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        weights = np.stack([i[keep], j[keep], n - i[keep] - j[keep]], axis=-1) / n  # barycentric (P, 3)
+        points.append((weights @ corners[splits == n]).reshape(-1, 3))
+    return np.concatenate(points), float((edge / splits).max() / np.sqrt(3.0))
+
+
+def covering_spheres(corners: np.ndarray, k: int, rng: np.random.Generator, spacing: float = SAMPLE_SPACING_M,
+                     fit_points: int = FIT_POINTS, kmeans_steps: int = 20,
+                     minimax_steps: int = 60) -> tuple[np.ndarray, np.ndarray]:
+    """At most k spheres (centers (k, 3), radii (k,)) whose union contains every triangle of corners
+    (T, 3, 3). The centers are fitted on surface points (`surface_points`): k-means, then steps of
+    each center towards its cluster's farthest point (which lower the largest radius); each radius
+    reaches the farthest surface point nearest its center, plus the points' `reach`, so every point
+    of every triangle lies in the sphere of its nearest surface point."""
+    points, reach = surface_points(corners, spacing)
+    fit = points[rng.choice(len(points), size=min(fit_points, len(points)), replace=False)]
+    k = min(k, len(fit))
+    centers = fit[rng.choice(len(fit), size=k, replace=False)]
+
+    def nearest(p: np.ndarray) -> np.ndarray:
+        return np.argmin(((p[:, None] - centers[None]) ** 2).sum(-1), axis=1)
+
+    for _ in range(kmeans_steps):
+        assign = nearest(fit)
+        centers = np.array([fit[assign == j].mean(0) if np.any(assign == j) else centers[j] for j in range(k)])
+    for step in range(minimax_steps):  # towards the minimax centers (Badoiu-Clarkson steps)
+        assign = nearest(fit)
+        for j in range(k):
+            cluster = fit[assign == j]
+            if len(cluster):
+                far = cluster[np.argmax(((cluster - centers[j]) ** 2).sum(-1))]
+                centers[j] = centers[j] + (far - centers[j]) / (step + 2)
+    assign = nearest(points)
+    used = [j for j in range(k) if np.any(assign == j)]
+    radii = np.array([np.linalg.norm(points[assign == j] - centers[j], axis=-1).max() for j in used])
+    return centers[used], radii + reach + RADIUS_PAD_M
 
 
 @functools.lru_cache(maxsize=1)
 def sphere_model() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(joint index 1..7 per sphere, centers in that joint's frame, radii)."""
+    """(joint index 1..7 per sphere, centers in that joint's frame, radii): SPHERES_PER_LINK spheres
+    per link (every collision geometry of the link together), the base link left out (SPEC 3)."""
     panda = load_panda()
     rng = np.random.default_rng(0)
     by_link: dict[str, list[np.ndarray]] = {}
@@ -53,14 +112,12 @@ def sphere_model() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if geom.name.startswith(BASE_LINK_PREFIX):
             continue
         link = geom.name.rsplit("_", 1)[0]
-        by_link.setdefault(link, []).append(_geometry_points(geom))
+        by_link.setdefault(link, []).append(geometry_triangles(geom))
         parent[link] = geom.parentJoint
     joints, centers, radii = [], [], []
     for link, chunks in by_link.items():
-        pts = np.vstack(chunks)
-        k = min(SPHERES_PER_LINK.get(link, 2), len(pts))
-        c, r = _kmeans(pts, k, rng)
-        joints += [parent[link]] * k
+        c, r = covering_spheres(np.concatenate(chunks), SPHERES_PER_LINK.get(link, 2), rng)
+        joints += [parent[link]] * len(r)
         centers.append(c)
         radii.append(r)
     return np.array(joints), np.vstack(centers), np.concatenate(radii)
