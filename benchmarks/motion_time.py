@@ -2,13 +2,15 @@
 with the time-optimal timing, beside the classical planners, on the same tasks and payloads.
 
     python benchmarks/motion_time.py [--tasks reports/eval/tasks.json] [--n 40] [--payloads 3 6 9]
-        [--budget 2] [--methods diffusion-uniform diffusion-time-optimal toppra-torque toppra-torque-jerk ompl-refine]
+        [--budget 2] [--methods diffusion-uniform diffusion-time-optimal-no-shortcut diffusion-time-optimal
+                               toppra-torque toppra-torque-jerk ompl-refine]
         [--checkpoint models/one-hot.pt] [--out reports/motion_time.json]
 
-Methods: `diffusion-uniform` and `diffusion-time-optimal` are `diffusion-ddim` on `--checkpoint` (the
-paper's scene-blind network by default) with `RefineConfig.timing` "uniform" or "time-optimal" (the
-latter at acceptance: candidates screened with the uniform timing, the accepted one timed
-time-optimally); the others are `supernominal plan` methods. Each method plans every task at every
+Methods: `diffusion-uniform`, `diffusion-time-optimal-no-shortcut` and `diffusion-time-optimal` are
+`diffusion-ddim` on `--checkpoint` (the paper's scene-blind network by default) with
+`RefineConfig.timing` "uniform" or "time-optimal" (the latter at acceptance: candidates screened with
+the uniform timing, the accepted one timed time-optimally, by default first along its shortcut path,
+`RefineConfig.shortcut`); the others are `supernominal plan` methods. Each method plans every task at every
 payload (one method after the other, each with its own planner; SPEC 5 rows by
 `pipeline.planners.base.run_task`, so plan_time_s includes the validation). Per method: success,
 executable rate of the valid rows (SPEC 8, `pipeline.metrics.execution_rows`), median plan time,
@@ -28,7 +30,9 @@ import sys
 from pathlib import Path
 
 REFERENCES = ("toppra-torque-jerk", "toppra-torque")
-DIFFUSION_TIMINGS = {"diffusion-uniform": "uniform", "diffusion-time-optimal": "time-optimal"}
+DIFFUSION_TIMINGS = {"diffusion-uniform": {"timing": "uniform"},
+                     "diffusion-time-optimal-no-shortcut": {"timing": "time-optimal", "shortcut": False},
+                     "diffusion-time-optimal": {"timing": "time-optimal"}}
 DEFAULT_METHODS = (*DIFFUSION_TIMINGS, "toppra-torque", "toppra-torque-jerk", "ompl-refine")
 
 
@@ -37,7 +41,7 @@ def build_planner(method: str, budget_s: float, checkpoint: str | None, seed: in
 
     if method in DIFFUSION_TIMINGS:
         planner = make_planner("diffusion-ddim", checkpoint=checkpoint, budget_s=budget_s, seed=seed,
-                               timing=DIFFUSION_TIMINGS[method])
+                               **DIFFUSION_TIMINGS[method])
         planner.name = method
         return planner
     return make_planner(method, budget_s=budget_s, seed=seed)

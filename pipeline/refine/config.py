@@ -54,6 +54,14 @@ class RefineConfig:
     limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
     time_scaling_rounds: int = 3  # grid rounds of the uniform scaling's search (each 8x finer): durations at
     # most 0.2% above the shortest (6 rounds: 4e-6), 0.06 ms a 9 kg try sooner
+    # -- shortcuts at acceptance (`shortcut.py`; with the time-optimal timing at acceptance)
+    shortcut: bool = True  # time the path through the candidate's farthest feasible samples first (kept
+    # when valid, clear, executable and faster; else the candidate's own path as before)
+    shortcut_margin_m: float = 0.01  # shortcut segments keep this from the boxes (at least the clearance;
+    # less near an endpoint), so that the spline through them keeps the clearance
+    shortcut_torque_scale: float = 0.95  # and hold the payload at rest within this share of tau_max
+    shortcut_spacing_rad: float = 0.1  # the shortcut polyline densified to this (max-norm) before the
+    # timing fits its spline through it: a spline through the corners alone swings wide of the segments
     # -- acceptance (`executable.py`, `Refiner.accept`)
     require_executable: bool = True  # accept a SPEC 6 valid candidate only when it is also executable at
     # 1 kHz (SPEC 8, `core.execution.check_executable`); else slow it down uniformly and check again
@@ -83,3 +91,7 @@ class RefineConfig:
             raise ValueError(f"execution_margin must be >= 1, got {self.execution_margin}")
         if not 0 < self.limit_scale <= 1:
             raise ValueError(f"limit_scale must be in (0, 1], got {self.limit_scale}")
+        if not (self.shortcut_margin_m >= 0 and 0 < self.shortcut_torque_scale <= 1 and self.shortcut_spacing_rad > 0):
+            raise ValueError("shortcut_margin_m >= 0, shortcut_torque_scale in (0, 1] and shortcut_spacing_rad > 0 "
+                             f"required, got {self.shortcut_margin_m}, {self.shortcut_torque_scale}, "
+                             f"{self.shortcut_spacing_rad}")

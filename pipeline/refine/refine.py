@@ -8,7 +8,8 @@ normalized time (positions, optionally with the sampler's own velocities and acc
    remembered, so the validator does not repeat it) and, when the caller allows the time, the
    covariant collision avoidance of the colliding ones (`avoid.py`);
 4. the timing at the target payload (`timing.py`): uniform, or time-optimal (by default only for the
-   candidate being accepted: the others are screened with the uniform timing).
+   candidate being accepted: the others are screened with the uniform timing), the accepted one first
+   along its shortcut path (`shortcut.py`: the farthest samples that straight, clear segments reach).
 
 `Refiner.accept` then decides on a candidate: SPEC 6 valid, keeping the planner's clearance from the
 obstacles (`pipeline.core.clearance`), and executable at 1 kHz (SPEC 8), slowed down uniformly where
@@ -28,6 +29,7 @@ import torch
 from pipeline.core.clearance import DEFAULT_CLEARANCE_M, keeps_clearance
 from pipeline.core.dynamics import PayloadDynamics
 from pipeline.core.spheres import TorchPanda
+from pipeline.core.scene import densify
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator, first_collision
 from pipeline.planners.base import Trajectory
@@ -37,6 +39,7 @@ from pipeline.refine.escape import escape_paths, retreats
 from pipeline.refine.executable import executable_candidate
 from pipeline.refine.limits import constrained_profiles
 from pipeline.refine.repair import repaired_profiles
+from pipeline.refine.shortcut import SegmentCheck, shortcut_waypoints
 from pipeline.refine.timing import optimal_timing, uniform_timing
 
 COLLISION_FAILURE = "SPEC 6.7: collision along the sampled path"
@@ -102,9 +105,14 @@ class Refiner:
         obstacles (`pipeline.core.clearance`) and (with `config.require_executable`) is executable at
         1 kHz, slowed down uniformly where that makes it so (`executable.executable_candidate`);
         otherwise the reason it is dropped, naming the SPEC section or the clearance.
-        With the time-optimal timing at acceptance (`config.time_optimal_stage`), the candidate's path is
-        first timed time-optimally (from rest to rest, as short as the limits allow) and that timing is
-        returned when it is shorter and passes the same checks."""
+        With the time-optimal timing at acceptance (`config.time_optimal_stage`), the candidate's
+        shortcut path (`config.shortcut`, `shortcut.py`) and then its own path are first timed
+        time-optimally (from rest to rest, as short as the limits allow); the first of those timings that
+        is shorter and passes the same checks is returned."""
+        if self._optimal_at_acceptance() and self.config.shortcut:
+            short = self._shortcut(task, candidate, clearance_m)
+            if short is not None:
+                return short
         if self._optimal_at_acceptance():
             optimal = optimal_timing(task, candidate.q, 0.0, self.dynamics, self.config)
             if isinstance(optimal, Trajectory) and optimal.t[-1] < candidate.t[-1]:
@@ -114,6 +122,26 @@ class Refiner:
                 if not isinstance(accepted, str):
                     return accepted
         return self._accepted(task, candidate, clearance_m)
+
+    def _shortcut(self, task: Task, candidate: Trajectory, clearance_m: float) -> Trajectory | None:
+        """The candidate's shortcut path (`shortcut.shortcut_waypoints`), densified and timed
+        time-optimally, when it has fewer waypoints, is faster, and passes what `accept` asks; else None."""
+        from pipeline.refine.time_optimal import time_optimal_trajectory  # as timing.py: only for this timing
+
+        cfg = self.config
+        check = SegmentCheck(task, self.dynamics, max(cfg.shortcut_margin_m, clearance_m), cfg.shortcut_torque_scale)
+        waypoints = shortcut_waypoints(candidate.q, check)
+        if len(waypoints) >= len(candidate.q):
+            return None
+        path = densify(waypoints, cfg.shortcut_spacing_rad)
+        if len(path) < 4:  # the spline fit wants a few points: a straight shortcut split in thirds
+            path = np.linspace(waypoints[0], waypoints[-1], 4) if len(waypoints) == 2 else path
+        timed = time_optimal_trajectory(task, path, self.dynamics, samples=len(candidate.q),
+                                        limit_scale=cfg.limit_scale)
+        if timed is None or not timed.t[-1] < candidate.t[-1]:
+            return None
+        accepted = self._accepted(task, timed, clearance_m)
+        return None if isinstance(accepted, str) else accepted
 
     def _optimal_at_acceptance(self) -> bool:
         cfg = self.config

@@ -1,0 +1,85 @@
+"""Shortcuts at acceptance (`pipeline.refine.shortcut`): a wiggly free path collapses to its
+endpoints, a path around a post keeps feasible segments only, segments that cannot hold the payload
+are refused, and `Refiner.accept` returns the faster shortcut timing, valid and executable."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.core.clearance import keeps_clearance
+from pipeline.core.execution import check_executable
+from pipeline.core.scene import Box, CollisionScene, densify
+from pipeline.core.tasks import Task
+from pipeline.core.validity import Validator, first_collision
+from pipeline.planners.base import Trajectory
+from pipeline.refine import RefineConfig, Refiner
+from pipeline.refine.shortcut import SegmentCheck, shortcut_waypoints
+from pipeline.task_sampler import TABLE
+
+READY = np.array([0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398])
+TURN = READY + np.r_[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+POST = Box((0.269, 0.147, 0.487), (0.015, 0.015, 0.06))  # where the hand passes halfway through the turn
+
+
+@pytest.fixture(scope="module")
+def validator() -> Validator:
+    return Validator()
+
+
+def wiggly(start: np.ndarray, goal: np.ndarray, n: int = 64, amplitude: float = 0.15) -> np.ndarray:
+    """The straight path with a sine of `amplitude` rad on joints 3 and 5 (zero at both ends)."""
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    bump = amplitude * np.sin(3 * np.pi * s) * np.eye(7)[[2, 4]].sum(axis=0)
+    return start + s * (goal - start) + bump
+
+
+def test_a_free_wiggly_path_shortcuts_to_its_endpoints(validator):
+    task = Task("free", READY.copy(), TURN.copy(), 3.0, [TABLE])
+    q = wiggly(task.start, task.goal)
+    assert first_collision(task, q) < 0
+    check = SegmentCheck(task, validator.dynamics, 0.01, 0.95)
+    waypoints = shortcut_waypoints(q, check)
+    assert np.array_equal(waypoints, q[[0, -1]])
+    assert check.calls == 1
+
+
+def test_around_a_post_only_feasible_segments_are_kept(validator):
+    """A path that swings the hand over the post: the straight turn would hit it, so the shortcut keeps
+    intermediate samples of the path, and every segment it keeps is clear of the grown post."""
+    task = Task("post", READY.copy(), TURN.copy(), 3.0, [TABLE, POST])
+    s = np.linspace(0.0, 1.0, 64)[:, None]
+    q = READY + s * (TURN - READY) + np.sin(np.pi * s) * np.r_[0.0, -0.35, 0.0, 0.5, 0.0, -0.2, 0.0]  # lift over
+    assert first_collision(task, q) < 0
+    assert first_collision(task, np.vstack([task.start, task.goal])) >= 0
+    check = SegmentCheck(task, validator.dynamics, 0.01, 0.95)
+    waypoints = shortcut_waypoints(q, check)
+    assert 3 <= len(waypoints) < len(q)
+    rows = [int(np.flatnonzero(np.all(q == w, axis=1))[0]) for w in waypoints]
+    assert rows[0] == 0 and rows[-1] == len(q) - 1 and rows == sorted(rows)
+    grown = CollisionScene([TABLE, POST.inflated(0.01)])
+    for a, b, i, j in zip(waypoints[:-1], waypoints[1:], rows[:-1], rows[1:]):
+        assert j == i + 1 or not grown.in_collision_batch(densify(np.vstack([a, b]))).any()
+
+
+def test_a_segment_that_cannot_hold_the_payload_is_refused(validator):
+    light = SegmentCheck(Task("light", READY.copy(), TURN.copy(), 3.0, [TABLE]), validator.dynamics, 0.01, 0.95)
+    heavy = SegmentCheck(Task("heavy", READY.copy(), TURN.copy(), 40.0, [TABLE]), validator.dynamics, 0.01, 0.95)
+    assert light(READY, TURN) and not heavy(READY, TURN)
+
+
+def test_accept_returns_the_faster_shortcut_timing(validator):
+    """The same wiggly candidate accepted with and without the shortcut: with it, shorter, SPEC 6
+    valid, executable at 1 kHz, keeping the clearance, from the task's start to its goal."""
+    task = Task("free", READY.copy(), TURN.copy(), 6.0, [TABLE])
+    with_shortcut = Refiner(RefineConfig(timing="time-optimal"), validator.dynamics)
+    without = Refiner(RefineConfig(timing="time-optimal", shortcut=False), validator.dynamics)
+    (candidate,) = with_shortcut.refine(task, wiggly(task.start, task.goal)[None])
+    assert isinstance(candidate, Trajectory), candidate
+    fast, slow = with_shortcut.accept(task, candidate), without.accept(task, candidate)
+    assert isinstance(fast, Trajectory) and isinstance(slow, Trajectory), (fast, slow)
+    assert fast.t[-1] < 0.9 * slow.t[-1]
+    assert validator.check(task, fast.t, fast.q, fast.qd, fast.qdd).valid
+    assert check_executable(task, fast.t, fast.q, fast.qd, fast.qdd, validator.dynamics).executable
+    assert keeps_clearance(task.obstacles, fast.q).kept
+    assert np.allclose(fast.q[[0, -1]], [task.start, task.goal], atol=1e-9)
