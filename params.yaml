@@ -18,11 +18,11 @@ data:
 
 # Quick training inside `dvc repro` (the models shipped in models/ come from train_ship, see README).
 train:
-  steps: 400
+  steps: 100
   batch_size: 128
   lr: 0.0005
-  warmup_steps: 50
-  log_every: 25
+  warmup_steps: 20
+  log_every: 10
   down_dims: [32, 64]
   blocks: 1
 
@@ -106,20 +106,20 @@ evaluate:
   models: models/repro
   training_data: datasets/panda-tabletop
   seed: 2025
-  n_tasks: 40
+  n_tasks: 6
   payloads: [3.0, 6.0, 9.0]
-  methods: [diffusion-ddim/one-hot, diffusion-ddim/numeric, diffusion-ddim/less-than,
-            diffusion-ddim/supported-range/less-than, diffusion-ddim/supported-range/one-hot,
-            diffusion-ddpm/one-hot, plan-filter, toppra-torque, toppra-torque-jerk, ompl-refine, slsqp,
-            kinodynamic-rrt]
+  # every planner once (DDIM and DDPM, two encodings); the other encodings' models run in the sweep
+  methods: [diffusion-ddim/one-hot, diffusion-ddim/numeric, diffusion-ddpm/one-hot, plan-filter, toppra-torque,
+            toppra-torque-jerk, ompl-refine, slsqp, kinodynamic-rrt]
   budget_s: 2.0
   candidates: 8
   workers: 2
-  sweep_tasks: 10
-  sweep_payloads: [0, 2, 4, 6, 8, 10, 12, 14, 16, 18]
-  workspace_spacing_m: 0.1
-  workspace_payloads: [0.0, 3.0, 6.0, 9.0, 12.0]
-  record_tasks: 5
+  sweep_tasks: 2
+  sweep_payloads: [0, 6, 12]
+  sweep_encodings: [numeric, one-hot, less-than, supported-range/less-than, supported-range/one-hot]
+  workspace_spacing_m: 0.2
+  workspace_payloads: [0.0, 6.0, 12.0]
+  record_tasks: 2
 
 # The committed results in reports/eval (quoted in README), on the shipped models:
 #   supernominal evaluate --section evaluate_full
