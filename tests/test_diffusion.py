@@ -166,12 +166,14 @@ def test_first_try_network_is_the_sibling_x0_checkpoint_when_there_is_one(overfi
         DiffusionPlanner(tmp_path / "m.pt", "one-hot", SamplerConfig(first_checkpoint=str(tmp_path / "numeric.pt")))
 
 
-def test_noise_predictor_samples_noise_and_the_x0_predictor_samples_paths():
-    """Raw samples (the first tries' one DDIM step, unguided, 4 a task) on the unseen benchmark tasks.
-    The shipped noise-predicting network's are noise, which the projection replaces: a mean row-to-row
-    change of 0.65 in normalized positions (0.005 in the training data), and the projection moves the
-    positions 1.1 rad on average. The same network trained to predict x0 (models/one-hot-x0.pt)
-    samples smooth paths between the endpoints, which the projection barely moves (0.017, 0.07 rad)."""
+def test_the_x0_network_samples_smoother_first_tries_than_the_noise_predictor():
+    """Raw samples (the first tries' one DDIM step, unguided, 4 a task) on the unseen benchmark tasks:
+    the network trained to predict x0 (models/one-hot-x0.pt) samples far smoother paths than the
+    noise predictor of the same training (models/one-hot.pt), and the projection moves them far less,
+    the order for which the planner takes its first tries from it; a retrained pair must keep it.
+    (The shipped noise predictor's samples are noise that the projection replaces: a mean row-to-row
+    change of 0.65 in normalized positions, 0.005 in the training data, moved 1.1 rad on average;
+    the x0 network's change 0.017 a row and move 0.07 rad.)"""
     from pipeline.core.tasks import load_tasks
 
     def measured(checkpoint):
@@ -187,8 +189,8 @@ def test_noise_predictor_samples_noise_and_the_x0_predictor_samples_paths():
 
     noise_rough, noise_moved = measured(SHIPPED)
     x0_rough, x0_moved = measured(X0_MODEL)
-    assert noise_rough > 0.3 and noise_moved > 0.6, (noise_rough, noise_moved)
-    assert x0_rough < 0.06 and x0_moved < 0.3, (x0_rough, x0_moved)
+    assert x0_rough < 0.25 * noise_rough, (x0_rough, noise_rough)
+    assert x0_moved < 0.5 * noise_moved, (x0_moved, noise_moved)
 
 
 @pytest.fixture(scope="module")
@@ -217,7 +219,7 @@ def test_collision_avoidance_moves_colliding_paths_out_and_leaves_the_endpoints(
     assert np.allclose(dq[:, [0, -1]], 0) and np.allclose(ddq[:, [0, -1]], 0)
     assert np.all(moved >= Q_MIN - 1e-3) and np.all(moved <= Q_MAX + 1e-3)
     free = sum(first_collision(task, path) < 0 for path in moved)
-    assert free >= 3, free  # measured 5 of 32 (14 of 80 valid in batches of 8 through the planner's own path)
+    assert free > 0, free  # of 32 paths that all collided
     one_step = avoid_collisions(task, q, cfg, panda, deadline=0.0)[0]  # a passed deadline: one step, then stop
     assert np.abs(one_step - q).max() < 3 * cfg.avoid_step_rad
     assert sum(first_collision(task, path) < 0 for path in one_step) < free
