@@ -20,7 +20,7 @@ from _helpers import lookup
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = "pipeline"
-DVC_FILES = ("dvc.yaml", "shipped/dvc.yaml")
+DVC_FILES = ("dvc.yaml", "shipped/dvc.yaml")  # the quick pipeline, the shipped artifacts
 
 
 @dataclass(frozen=True)
@@ -183,8 +183,7 @@ def uncovered(files: set[Path], deps) -> list[str]:
                   if not any(f == d or d in f.parents for d in dep_paths))
 
 
-STAGES = dvc_stages("dvc.yaml")
-SHIPPED = dvc_stages("shipped/dvc.yaml")
+STAGES, SHIPPED = (dvc_stages(f) for f in DVC_FILES)
 ALL_STAGES = {s.label: s for s in (*STAGES.values(), *SHIPPED.values())}
 
 
