@@ -6,6 +6,7 @@ generator is seeded once per process (`seed_process`), so each worker process pl
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,7 +38,9 @@ class PlannerConfig:
     simplify_iterations: int = 20  # termination checks granted to the path simplifier
     range_rad: float = 0.0  # RRTConnect extension length (0 = OMPL's default)
     resolution_rad: float = 0.04  # motion-validation step, as a length in joint space (L2)
-    clearance_m: float = 0.01  # obstacles inflated by this for planning only
+    clearance_m: float = 0.004  # boxes grown by this for planning only (the planners keep 2 mm by default; on
+    # 40 held-out procedural scene tasks at 5 and 7 kg, 4 mm solved as many or more than 10 mm, with a
+    # shorter planning-time tail). The data stages pass their own (`data.clearance_m`)
     densify_rad: float = 0.05  # max-norm spacing of the returned waypoints
 
 
@@ -49,11 +52,17 @@ class PlannedPath:
 
 
 class _CountingCondition:
-    def __init__(self, limit: int):
-        self.limit, self.count = limit, 0
+    """OMPL's termination condition: after `limit` checks, or once `deadline` (time.perf_counter) passes."""
+
+    def __init__(self, limit: int, deadline: float | None = None):
+        self.limit, self.count, self.deadline = limit, 0, deadline
+        self.timed_out = False
 
     def __call__(self) -> bool:
         self.count += 1
+        if self.deadline is not None and time.perf_counter() >= self.deadline:
+            self.timed_out = True
+            return True
         return self.count > self.limit
 
 
@@ -63,11 +72,12 @@ def _set_state(state, q) -> None:
 
 
 def plan_path(task: Task, config: PlannerConfig = PlannerConfig(), scene: CollisionScene | None = None,
-              inflation: np.ndarray | None = None) -> PlannedPath:
+              inflation: np.ndarray | None = None, deadline: float | None = None) -> PlannedPath:
     """RRTConnect from task.start to task.goal against the task's obstacles: each box inflated by
     `inflation` (K,) (the planners': `core.clearance.planning_inflation`), or by default all of them by
     `config.clearance_m`, unless an endpoint is then in collision (the data stages' planning), or
-    against a given `scene`."""
+    against a given `scene`. RRTConnect stops after `config.max_iterations` termination checks (the
+    data stages' deterministic budget) or at `deadline` (time.perf_counter; a planner's budget)."""
     if scene is None:
         if inflation is None:
             scene = CollisionScene(list(task.obstacles), margin=config.clearance_m)
@@ -106,9 +116,11 @@ def plan_path(task: Task, config: PlannerConfig = PlannerConfig(), scene: Collis
         planner.setRange(config.range_rad)
     ss.setPlanner(planner)
 
-    cond = _CountingCondition(config.max_iterations)
+    cond = _CountingCondition(config.max_iterations, deadline)
     ss.solve(ob.PlannerTerminationCondition(cond))
     if not ss.haveExactSolutionPath():
+        if cond.timed_out:
+            return PlannedPath(None, cond.count, f"no path within the budget ({cond.count} iterations)")
         return PlannedPath(None, cond.count, f"no path within {config.max_iterations} iterations")
     ss.simplifySolution(ob.PlannerTerminationCondition(_CountingCondition(config.simplify_iterations)))
     path = ss.getSolutionPath()

@@ -135,7 +135,7 @@ def plan_with_path_retries(task: Task, planner_config, deadline: float, dynamics
     for attempt in itertools.count(1):
         if time.perf_counter() >= deadline:
             return PlanOutcome(None, f"budget exhausted after {attempt - 1} attempts ({last})", {"attempts": attempt - 1})
-        path = plan_path(task, planner_config, inflation=inflation)
+        path = plan_path(task, planner_config, inflation=inflation, deadline=deadline)
         if path.waypoints is None:
             last = f"plan: {path.failure}"
             if "collision" in path.failure:
