@@ -187,7 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _extensions():
     """Sub-commands that live beside their stage modules (planning, training, evaluation, replay)."""
     out = []
-    for mod in ("pipeline.planners", "pipeline.train", "pipeline.evaluate", "pipeline.replay", "pipeline.export"):
+    for mod in ("pipeline.planners", "pipeline.train", "pipeline.evaluate", "pipeline.replay", "pipeline.export",
+                "pipeline.data.retime"):
         try:
             module = __import__(mod, fromlist=["register_cli"])
         except ModuleNotFoundError as exc:
