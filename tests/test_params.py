@@ -73,7 +73,9 @@ def test_paper_profile_is_paper_scale_and_trains_the_shipped_models(paper_params
     default = _params()
     data = DataParams.from_dict(paper_params["data"])
     assert DataParams.from_dict(default["data"]).n_tasks <= 2000 < 25000 <= data.n_tasks
-    assert EvalParams.from_dict(paper_params["evaluate"]).n_tasks == 500
+    paper_eval = EvalParams.from_dict(paper_params["evaluate"])
+    assert paper_eval.n_tasks == 500
+    assert paper_eval.methods == EvalParams.from_dict(default["evaluate_500"]).methods  # the paper's benchmark: every method
     assert TrainConfig.from_dict(paper_params["train"]) == TrainConfig.from_dict(default["train_ship"])
     changed = {k for k in default if paper_params[k] != default[k]}
     assert changed == {"data", "train", "evaluate"}  # the DVC stages' sections, nothing else
