@@ -26,13 +26,14 @@ import pinocchio as pin
 
 from pipeline.core.robot import load_panda
 from pipeline.core.scene import BASE_LINK_PREFIX, Box, densify
+from pipeline.core.spheres import covering_spheres, geometry_triangles
 
 DEFAULT_CLEARANCE_M = 0.002  # the clearance every planner keeps unless told otherwise (`--clearance`)
 ROUNDING_M = 1e-9  # distances this close to a floor count as on it (the same pair computed in two batches)
 
 
 PROPAGATION_SLACK_M = 1e-7  # rounding of the motion bound (squared-norm differences), taken off the bound
-SPHERES_PER_GEOMETRY = 4  # bounding spheres per collision mesh (triangle clusters); boxes get one
+SPHERES_PER_GEOMETRY = 4  # covering spheres per robot geometry (`core.spheres.covering_spheres`)
 
 
 def _convex_hull(geometry):
@@ -42,29 +43,6 @@ def _convex_hull(geometry):
     verts = coal.StdVec_Vec3s()
     verts.extend(np.array(geometry.vertices(), dtype=float))
     return coal.Convex.convexHull(verts, False, "Qt")
-
-
-def _covering_spheres(geometry, placement, k: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Spheres (centers in the joint frame, radii) whose union contains the geometry: a mesh's triangles
-    are clustered by centroid (k-means) and each sphere contains every corner of its triangles (a
-    sphere containing a triangle's corners contains the triangle); a box gets the sphere of its corners."""
-    pad = 1e-9  # m, against rounding: the bound must never exceed the exact distance
-    if not (hasattr(geometry, "num_tris") and geometry.num_tris > 0):  # coal.Box: the hull of its corners
-        h = np.asarray(geometry.halfSide, dtype=float)
-        return placement.translation[None].copy(), np.array([np.linalg.norm(h) + pad])
-    verts = np.array(geometry.vertices(), dtype=float) @ placement.rotation.T + placement.translation
-    tris = np.array([[t[0], t[1], t[2]] for t in map(geometry.tri_indices, range(geometry.num_tris))], dtype=int)
-    corners = verts[tris]  # (T, 3, 3)
-    centroid = corners.mean(axis=1)
-    k = min(k, len(tris))
-    centers = centroid[rng.choice(len(tris), size=k, replace=False)]
-    for _ in range(20):
-        assign = np.argmin(((centroid[:, None] - centers[None]) ** 2).sum(-1), axis=1)
-        centers = np.array([centroid[assign == j].mean(0) if np.any(assign == j) else centers[j] for j in range(k)])
-    assign = np.argmin(((centroid[:, None] - centers[None]) ** 2).sum(-1), axis=1)
-    used = [j for j in range(k) if np.any(assign == j)]
-    radii = np.array([np.linalg.norm(corners[assign == j] - centers[j], axis=-1).max() + pad for j in used])
-    return centers[used], radii
 
 
 class ClearanceModel:
@@ -85,7 +63,7 @@ class ClearanceModel:
         rng = np.random.default_rng(0)
         centers, radii, owner = [], [], []
         for g, i in enumerate(self.ids):
-            c, r = _covering_spheres(geoms[i].geometry, geoms[i].placement, SPHERES_PER_GEOMETRY, rng)
+            c, r = covering_spheres(geometry_triangles(geoms[i]), SPHERES_PER_GEOMETRY, rng)
             centers.append(c)
             radii.append(r)
             owner += [g] * len(r)
