@@ -10,8 +10,9 @@ Methods: `diffusion-uniform`, `diffusion-time-optimal-no-shortcut` and `diffusio
 `diffusion-ddim` on `--checkpoint` (the paper's scene-blind network by default) with
 `RefineConfig.timing` "uniform" or "time-optimal" (the latter at acceptance: candidates screened with
 the uniform timing, the accepted one timed time-optimally, by default first along its shortcut path,
-`RefineConfig.shortcut`); the others are `supernominal plan` methods. Each method plans every task at every
-payload (one method after the other, each with its own planner; SPEC 5 rows by
+`RefineConfig.shortcut`); a diffusion method with `@random` runs on randomly initialized networks,
+with `@PATH` on that checkpoint; the others are `supernominal plan` methods. Each method plans every
+task at every payload (one method after the other, each with its own planner; SPEC 5 rows by
 `pipeline.planners.base.run_task`, so plan_time_s includes the validation). Per method: success,
 executable rate of the valid rows (SPEC 8, `pipeline.metrics.execution_rows`), median plan time,
 duration and plan + execute (`plan_time_s + t[-1]`, `pipeline.metrics.motion_summary`) over all rows
@@ -36,12 +37,22 @@ DIFFUSION_TIMINGS = {"diffusion-uniform": {"timing": "uniform"},
 DEFAULT_METHODS = (*DIFFUSION_TIMINGS, "toppra-torque", "toppra-torque-jerk", "ompl-refine")
 
 
+def split_variant(method: str) -> tuple[str, str]:
+    """'diffusion-uniform@random' -> ('diffusion-uniform', 'random'); '@PATH' names a checkpoint."""
+    base, _, variant = method.partition("@")
+    return base, variant
+
+
 def build_planner(method: str, budget_s: float, checkpoint: str | None, seed: int):
     from pipeline.planners import make_planner
 
-    if method in DIFFUSION_TIMINGS:
-        planner = make_planner("diffusion-ddim", checkpoint=checkpoint, budget_s=budget_s, seed=seed,
-                               **DIFFUSION_TIMINGS[method])
+    base, variant = split_variant(method)
+    if base in DIFFUSION_TIMINGS:
+        ckpt = variant if variant not in ("", "random") else checkpoint
+        planner = make_planner("diffusion-ddim", checkpoint=ckpt, budget_s=budget_s, seed=seed,
+                               **DIFFUSION_TIMINGS[base])
+        if variant == "random":
+            planner.randomize_weights(seed)
         planner.name = method
         return planner
     return make_planner(method, budget_s=budget_s, seed=seed)
@@ -120,8 +131,11 @@ def main(argv=None) -> int:
     from pipeline.planners import METHODS, plan_tasks
 
     for method in args.methods:
-        if method not in DIFFUSION_TIMINGS and method not in METHODS:
-            ap.error(f"--methods: unknown method {method!r}; one of {[*DIFFUSION_TIMINGS, *METHODS]}")
+        base, variant = split_variant(method)
+        if (base not in DIFFUSION_TIMINGS and method not in METHODS) or (
+                variant and (base not in DIFFUSION_TIMINGS or (variant != "random" and not Path(variant).is_file()))):
+            ap.error(f"--methods: unknown method {method!r}; one of {[*DIFFUSION_TIMINGS, *METHODS]}, the diffusion "
+                     "ones optionally with @random (random weights) or @CHECKPOINT (a model file)")
     base = load_tasks(args.tasks)[:args.n]
     tasks = [t.with_payload(p) for p in args.payloads for t in base]
     tasks_by_id = {t.id: t for t in base}

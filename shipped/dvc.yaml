@@ -150,6 +150,71 @@ stages:
       - reports/train/scene-one-hot-x0.csv:
           cache: false
 
+  # the scene mix timed time-optimally at each row's label, and the scene model trained on it (the same
+  # sections as train_scene / train_scene_x0): a network whose own timing is near the fastest
+  retime_mix:
+    wdir: ..
+    cmd: supernominal retime data/mix --out data/mix-time-optimal --limit-scale 0.99 --workers 2
+    deps:
+      - data/mix
+      - pipeline/cli.py
+      - pipeline/data
+      - pipeline/refine
+      - pipeline/shards.py
+      - pipeline/core
+      - pipeline/planners
+      - pipeline/diffusion
+      - pipeline/plan.py
+      - pipeline/record.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+    outs:
+      - data/mix-time-optimal
+
+  train_scene_time_optimal:
+    wdir: ..
+    cmd: >-
+      supernominal train --encoding one-hot --data data/mix-time-optimal --params params.yaml --section train_scene
+      --out models/time-optimal/one-hot-scene.pt --loss-csv reports/train/scene-one-hot-time-optimal.csv
+    deps:
+      - data/mix-time-optimal
+      - pipeline/train.py
+      - pipeline/diffusion
+      - pipeline/params.py
+      - pipeline/data
+      - pipeline/task_sampler.py
+      - pipeline/shards.py
+      - pipeline/core
+    params:
+      - train_scene
+    outs:
+      - models/time-optimal/one-hot-scene.pt:
+          cache: false
+      - reports/train/scene-one-hot-time-optimal.csv:
+          cache: false
+
+  train_scene_time_optimal_x0:
+    wdir: ..
+    cmd: >-
+      supernominal train --encoding one-hot --data data/mix-time-optimal --params params.yaml --section train_scene_x0
+      --out models/time-optimal/one-hot-scene-x0.pt --loss-csv reports/train/scene-one-hot-time-optimal-x0.csv
+    deps:
+      - data/mix-time-optimal
+      - pipeline/train.py
+      - pipeline/diffusion
+      - pipeline/params.py
+      - pipeline/data
+      - pipeline/task_sampler.py
+      - pipeline/shards.py
+      - pipeline/core
+    params:
+      - train_scene_x0
+    outs:
+      - models/time-optimal/one-hot-scene-x0.pt:
+          cache: false
+      - reports/train/scene-one-hot-time-optimal-x0.csv:
+          cache: false
+
   evaluate_full:
     wdir: ..
     cmd: supernominal evaluate --params params.yaml --section evaluate_full
