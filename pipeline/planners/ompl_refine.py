@@ -34,7 +34,9 @@ class OmplRefineConfig:
     # "min-jerk" 10 tau^3 - 15 tau^4 + 6 tau^5 (at rest at both ends, as the re-derived profile must be),
     # "uniform" tau (constant speed along the path, so the re-derivation must brake within one interval)
     planner: PlannerConfig = field(default_factory=PlannerConfig)  # RRTConnect, simplification, densification
-    refine: RefineConfig = field(default_factory=RefineConfig)  # the chain (no avoidance: the path is free)
+    refine: RefineConfig = field(default_factory=lambda: RefineConfig(timing="time-optimal"))  # the chain as the
+    # diffusion planner runs it (`sampling.diffusion_refine_config`: the accepted candidate's shortcut and
+    # its own path timed time-optimally); no avoidance: the path is free
 
     def __post_init__(self) -> None:
         if self.samples < 3:
