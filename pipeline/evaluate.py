@@ -289,7 +289,8 @@ def workspace_tasks(p: EvalParams, path: Path) -> tuple[list[Task], dict]:
 
 # ------------------------------------------------------------------ the stage
 
-def evaluate(p: EvalParams) -> dict:
+def evaluate(p: EvalParams, command: str | None = None) -> dict:
+    """Every stage of the evaluation; `command` is recorded in the metrics beside the commit and date."""
     out = Path(p.out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -344,13 +345,20 @@ def evaluate(p: EvalParams) -> dict:
     fractions["static-bound"] = {m: round(len(v) / n_cells, 4) for m, v in workspace["static_bound"].items()}
     write_atomic(out / "workspace.json", json.dumps(workspace, indent=1).encode())
 
-    summary = {"benchmark": metrics, "encoding_sweep": sweep, "training_label_support": data_support,
+    from datetime import datetime, timezone
+
+    from pipeline.report import git_commit
+
+    provenance = {"command": command or "supernominal evaluate", "git_commit": git_commit(),
+                  "date_utc": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}
+    summary = {**provenance, "benchmark": metrics, "encoding_sweep": sweep, "training_label_support": data_support,
                "workspace_fraction": fractions, "workspace_cells": n_cells, "wall_s": round(time.perf_counter() - t_start, 1),
                "params": asdict(p)}
     write_atomic(out / "metrics.json", json.dumps(summary, indent=1).encode())
     headline = {spec: {pl: {k: v[k] for k in ("success_rate", "time_median_s", "time_mean_s")} for pl, v in per.items()}
                 for spec, per in metrics.items()}
-    write_atomic(Path(p.metrics), json.dumps({"benchmark": headline, "workspace_fraction": fractions}, indent=1).encode())
+    write_atomic(Path(p.metrics), json.dumps({**provenance, "benchmark": headline, "workspace_fraction": fractions},
+                                             indent=1).encode())
     from pipeline.report import write_report
 
     write_report(summary, out)
@@ -386,7 +394,7 @@ def _cmd_evaluate(args) -> int:
 
         return run_section(raw, args.section)
     p = EvalParams.from_dict(dict(raw))
-    s = evaluate(p)
+    s = evaluate(p, command=f"supernominal evaluate --params {args.params} --section {args.section}")
     for spec, per in s["benchmark"].items():
         print(spec, {k: v["success_rate"] for k, v in per.items()})
     return 0

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import re
-import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -26,6 +25,7 @@ from pathlib import Path
 
 from pipeline.core.clearance import DEFAULT_CLEARANCE_M
 from pipeline.core.tasks import load_tasks, write_atomic
+from pipeline.report import git_commit
 
 SCENE_ID = re.compile(r"^mbm-(?P<scene>.+)-(?P<problem>\d+)(?:-(?P<payload>[0-9.]+)kg)?$")
 UNKNOWN_SCENE = "other"  # ids that do not follow the MotionBenchMaker pattern
@@ -88,14 +88,6 @@ def scene_groups(task_id: str) -> tuple[str, str]:
     return scene_type(task_id), ALL_SCENES
 
 
-def _git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True, check=True,
-                              timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
 def evaluate_mbm(p: MbmParams, command: str | None = None) -> dict:
     """Plan every task with every method, write the tables, the metrics, the report and the plot."""
     from pipeline.evaluate import _run_jobs
@@ -121,7 +113,7 @@ def evaluate_mbm(p: MbmParams, command: str | None = None) -> dict:
         record_trajectories(out / "recordings.mcap", [r for rows in rows_by_method.values() for r in rows
                                                       if r["task_id"] in keep], {tid: task_map[tid] for tid in keep})
     scenes = sorted({scene_type(t.id) for t in tasks})
-    summary = {"command": command or "supernominal evaluate --section evaluate_mbm", "git_commit": _git_commit(),
+    summary = {"command": command or "supernominal evaluate --section evaluate_mbm", "git_commit": git_commit(),
                "date_utc": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
                "tasks_file": str(p.tasks), "tasks": len(tasks), "scene_types": scenes,
                "tasks_per_scene": {s: sum(scene_type(t.id) == s for t in tasks) for s in scenes},

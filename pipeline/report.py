@@ -10,6 +10,17 @@ import numpy as np
 from pipeline.core.tasks import write_atomic
 
 
+
+def git_commit() -> str:
+    """The short commit of the working tree the report is made from ("unknown" outside git)."""
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True, check=True,
+                              timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
 def _save(fig, path: Path) -> None:
     import matplotlib.pyplot as plt
 
@@ -274,7 +285,10 @@ def write_mbm_report(summary: dict, out: Path) -> None:
              "attempts (a failure counts with the time it spent); duration (`t[-1]`), joint-space path length, "
              "plan + execute (`plan_time_s + t[-1]`), clearance (smallest robot-obstacle distance along the densified "
              "path, exact) and the SPEC 8 columns (1 kHz reference stream; executable rate over valid rows; torque "
-             "rate reported against libfranka's 1000 Nm/s, not required) are over the valid rows only.", "",
+             "rate reported against libfranka's 1000 Nm/s, not required) are over the valid rows only. Every "
+             f"planner keeps {p.get('clearance_m', 0.002) * 1e3:g} mm from every obstacle, less only from an obstacle "
+             "that an endpoint is itself closer to (then no closer than that endpoint): a clearance minimum under "
+             "it is such a case.", "",
              "![success per scene type and payload](success.png)", ""]
     for g, per_method in metrics.items():
         lines += [f"## {'All scene types' if g == 'all' else 'Scene type ' + g}", ""]
