@@ -151,9 +151,11 @@ def _read_rows(path: Path) -> list[dict]:
     return rows
 
 
-def _run_jobs(jobs, workers: int, desc: str, cache_dir: Path, resume: bool) -> list[tuple[str, float, list[dict]]]:
+def _run_jobs(jobs, workers: int, desc: str, cache_dir: Path, resume: bool,
+              reused: list | None = None) -> list[tuple[str, float, list[dict]]]:
     """Run the jobs; each job's rows are also written to cache_dir/<method>.parquet. With `resume`,
-    a job whose table already holds every requested payload is read back instead of re-run."""
+    a job whose table already holds every requested payload is read back instead of re-run (its path
+    appended to `reused`)."""
     from pipeline.data.executor import ExecutorConfig, map_jobs
     from pipeline.planners import rows_table
     from pipeline.shards import write_table_atomic
@@ -168,6 +170,8 @@ def _run_jobs(jobs, workers: int, desc: str, cache_dir: Path, resume: bool) -> l
                 by_payload.setdefault(float(r["payload_kg"]), []).append(r)
             if all(m in by_payload for m in job[1]):
                 out.extend((job[0], m, by_payload[m]) for m in job[1])
+                if reused is not None:
+                    reused.append(str(path))
                 continue
         todo.append(job)
     if not todo:
@@ -214,6 +218,19 @@ def summarize(rows: list[dict], reference_rows: list[dict] | None = None) -> dic
             "time_mean_all_s": _r(np.mean(all_times)),
             **{k: v for k, v in motion_summary(rows).items() if k.startswith(("duration_", "path_length_", "plan_execute_"))},
             **({"paired_vs_ref": paired(rows, reference_rows)} if reference_rows is not None else {})}
+
+
+def execution_and_clearance(rows: list[dict], tasks_by_id: dict) -> dict:
+    """SPEC 8 over the valid rows (executable count and rate, torque-rate ratios) and their minimum
+    clearance (smallest and median), as the MotionBenchMaker section reports them."""
+    from pipeline.metrics import clearance_summary, clearances, execution_rows, execution_summary
+
+    out = {}
+    verdicts = execution_rows(rows, tasks_by_id)
+    if verdicts is not None:
+        out.update(execution_summary(verdicts))
+    out.update(clearance_summary(clearances(rows, tasks_by_id)))
+    return out
 
 
 def _r(x) -> float | None:
@@ -294,6 +311,7 @@ def evaluate(p: EvalParams, command: str | None = None) -> dict:
     out = Path(p.out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
+    reused: list[str] = []  # tables read back instead of planned (resume)
     tasks_path = out / "tasks.json"
     tasks = benchmark_tasks(p, tasks_path)
 
@@ -301,7 +319,7 @@ def evaluate(p: EvalParams, command: str | None = None) -> dict:
     jobs = [(spec, [float(m) for m in p.payloads], str(tasks_path), asdict(p), i) for i, spec in enumerate(p.methods)]
     tables = Path(p.tables) if p.tables else out
     tables.mkdir(parents=True, exist_ok=True)
-    results = _run_jobs(jobs, p.workers, "benchmark", tables, p.resume)
+    results = _run_jobs(jobs, p.workers, "benchmark", tables, p.resume, reused)
     by_method: dict[str, list[dict]] = {}
     metrics: dict[str, dict] = {}
     reference_rows = {payload: rows for spec, payload, rows in results if spec == p.reference}
@@ -309,6 +327,7 @@ def evaluate(p: EvalParams, command: str | None = None) -> dict:
         by_method.setdefault(spec, []).extend(rows)
         metrics.setdefault(spec, {})[f"{payload:g}kg"] = summarize(
             rows, reference_rows.get(payload) if spec != p.reference else None)
+        metrics[spec][f"{payload:g}kg"].update(execution_and_clearance(rows, {t.id: t for t in tasks}))
     compare(metrics, p.reference)
     if p.record_tasks:
         from pipeline.record import record_trajectories
@@ -325,7 +344,8 @@ def evaluate(p: EvalParams, command: str | None = None) -> dict:
     sweep_jobs = [(f"diffusion-ddim/{enc}", [float(m) for m in p.sweep_payloads], str(sweep_path), asdict(p), 10_000 + i)
                   for i, enc in enumerate(p.sweep_encodings)]
     sweep = {}
-    for spec, payload, rows in _run_jobs(sweep_jobs, p.workers, "encoding sweep", Path(p.cache) / "sweep", p.resume):
+    for spec, payload, rows in _run_jobs(sweep_jobs, p.workers, "encoding sweep", Path(p.cache) / "sweep", p.resume,
+                                            reused):
         sweep.setdefault(spec.split("/", 1)[1], {})[f"{payload:g}"] = summarize(rows)["success_rate"]
     sweep = {e: dict(sorted(v.items(), key=lambda kv: float(kv[0]))) for e, v in sweep.items()}
     data_support = training_label_support(p)
@@ -337,7 +357,8 @@ def evaluate(p: EvalParams, command: str | None = None) -> dict:
                for i, spec in enumerate(p.workspace_methods)]
     workspace = {"cells": caps, "methods": {}}
     n_cells = len(caps)
-    for spec, payload, rows in _run_jobs(ws_jobs, p.workers, "workspace", Path(p.cache) / "workspace", p.resume):
+    for spec, payload, rows in _run_jobs(ws_jobs, p.workers, "workspace", Path(p.cache) / "workspace", p.resume,
+                                            reused):
         workspace["methods"].setdefault(spec, {})[f"{payload:g}"] = [r["task_id"] for r in rows if r["success"]]
     workspace["static_bound"] = {f"{m:g}": [tid for tid, c in caps.items() if c["static_capacity_kg"] >= m]
                                  for m in p.workspace_payloads}
@@ -350,7 +371,8 @@ def evaluate(p: EvalParams, command: str | None = None) -> dict:
     from pipeline.report import git_commit
 
     provenance = {"command": command or "supernominal evaluate", "git_commit": git_commit(),
-                  "date_utc": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}
+                  "date_utc": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+                  "reused_tables": len(reused)}  # read back (resume): planned by an earlier run
     summary = {**provenance, "benchmark": metrics, "encoding_sweep": sweep, "training_label_support": data_support,
                "workspace_fraction": fractions, "workspace_cells": n_cells, "wall_s": round(time.perf_counter() - t_start, 1),
                "params": asdict(p)}

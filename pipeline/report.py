@@ -151,7 +151,10 @@ def write_report(summary: dict, out: Path) -> None:
     lines = ["# Evaluation report", "",
              f"{p['n_tasks']} tabletop tasks (SPEC section 3, seed {p['seed']}, `tasks.json`) x payloads "
              f"{', '.join(payloads)}; budget {p['budget_s']} s per task; every row re-validated by SPEC section 6. "
-             f"Wall time {summary['wall_s']} s. Reproduce: `supernominal evaluate --section <profile>`.", "",
+             f"Wall time {summary['wall_s']} s"
+             + (f" ({summary['reused_tables']} trajectory tables read back from an earlier run of the same tasks and "
+                "models, `resume`: their planning time is not in it)" if summary.get("reused_tables") else "")
+             + ". Reproduce: `supernominal evaluate --section <profile>`.", "",
              "## Success rate and time to first valid solution", "",
              "| method | " + " | ".join(f"{pl} success | {pl} median s | {pl} mean s" for pl in payloads) + " |",
              "|---|" + "---|" * (3 * len(payloads))]
@@ -326,6 +329,23 @@ def _benchmark_motion_tables(metrics: dict, reference: str, payloads: list) -> l
             cells += [_fmt(v.get("duration_success_median_s")), _fmt(v.get("path_length_success_median_rad")),
                       _fmt(v.get("plan_execute_success_median_s"))]
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    if any("executable_of_valid" in v for per in metrics.values() for v in per.values()):
+        lines += ["", "## Execution at 1 kHz and clearance of the valid trajectories", "",
+                  "SPEC 8 on the 1 kHz reference stream: executable rows of the valid ones, and the largest torque "
+                  "rate against libfranka's 1000 Nm/s (reported, not required); the smallest robot-obstacle distance "
+                  "along the densified paths (exact), in mm.", "",
+                  "| method | " + " | ".join(f"{pl} executable | {pl} torque rate max | {pl} clearance min mm"
+                                             for pl in payloads) + " |",
+                  "|---|" + "---|" * (3 * len(payloads))]
+        for m, per in metrics.items():
+            cells = []
+            for pl in payloads:
+                v = per.get(pl, {})
+                clear = v.get("clearance_success_min_m")
+                cells += [f"{v['executable_of_valid']}/{v['success']}" if "executable_of_valid" in v else "n/a",
+                          _fmt(v.get("torque_rate_ratio_success_max")),
+                          _fmt(None if clear is None else 1e3 * clear)]
+            lines.append(f"| {m} | " + " | ".join(cells) + " |")
     lines += ["", f"Over the tasks that a method and {reference} both solve: the method's median / {reference}'s "
               "median (count of tasks both solve).", "",
               "| method | " + " | ".join(f"{pl} both | {pl} plan time | {pl} duration | {pl} path length | "
