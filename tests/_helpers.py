@@ -11,3 +11,19 @@ def lookup(doc: dict, dotted: str):
             raise KeyError(dotted)
         node = node[part]
     return node
+
+
+def dataset_rows(path, columns: tuple[str, ...]):
+    """The rows of a Parquet trajectory table: `columns` as Python values, `t` as an array and `q`, `qd`,
+    `qdd` as (N, 7) arrays."""
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    from pipeline.shards import read_matrix
+
+    table = pq.read_table(path)
+    for i in range(table.num_rows):
+        row = {c: table.column(c)[i].as_py() for c in columns}
+        row["t"] = np.array(table.column("t")[i].as_py())
+        row["q"], row["qd"], row["qdd"] = (read_matrix(table.column(c), i) for c in ("q", "qd", "qdd"))
+        yield row

@@ -19,7 +19,8 @@ from pipeline.core.validity import Validator
 from pipeline.data.dataset import shard_is_complete
 from pipeline.data.generate import generate
 from pipeline.data.stages import DataGenError, DataParams
-from pipeline.shards import read_matrix, shard_name
+from _helpers import dataset_rows
+from pipeline.shards import shard_name
 
 TINY = DataParams(seed=5, n_tasks=6, shard_size=3, workers=2)
 
@@ -32,13 +33,7 @@ def dataset(tmp_path_factory):
 
 
 def _rows(path):
-    table = pq.read_table(path)
-    for i in range(table.num_rows):
-        row = {c: table.column(c)[i].as_py() for c in ("task_id", "start", "goal", "obstacles", "max_payload_kg",
-                                                      "payload_kg", "success")}
-        row["t"] = np.array(table.column("t")[i].as_py())
-        row["q"], row["qd"], row["qdd"] = (read_matrix(table.column(c), i) for c in ("q", "qd", "qdd"))
-        yield row
+    return dataset_rows(path, ("task_id", "start", "goal", "obstacles", "max_payload_kg", "payload_kg", "success"))
 
 
 def test_every_row_is_valid_at_its_exact_label(dataset):

@@ -8,7 +8,6 @@ import json
 import os
 
 import numpy as np
-import pyarrow.parquet as pq
 import pytest
 
 from pipeline.core.execution import check_executable
@@ -18,7 +17,7 @@ from pipeline.core.validity import Validator
 from pipeline.data.generate import generate
 from pipeline.data.retime import retime_dataset
 from pipeline.data.stages import DataGenError, DataParams
-from pipeline.shards import read_matrix
+from _helpers import dataset_rows
 
 TINY = DataParams(seed=5, n_tasks=3, shard_size=3, workers=1)
 
@@ -35,13 +34,8 @@ def source_and_retimed(tmp_path_factory):
 def _rows(folder):
     manifest = json.loads((folder / "manifest.json").read_text())
     for entry in manifest["shards"]:
-        table = pq.read_table(folder / entry["name"])
-        for i in range(table.num_rows):
-            row = {c: table.column(c)[i].as_py() for c in ("task_id", "start", "goal", "obstacles", "max_payload_kg",
-                                                          "payload_kg", "planner")}
-            row["t"] = np.array(table.column("t")[i].as_py())
-            row["q"], row["qd"], row["qdd"] = (read_matrix(table.column(c), i) for c in ("q", "qd", "qdd"))
-            yield row
+        yield from dataset_rows(folder / entry["name"], ("task_id", "start", "goal", "obstacles", "max_payload_kg",
+                                                         "payload_kg", "planner"))
 
 
 def test_retimed_rows_are_valid_executable_faster_and_hold_their_old_label(source_and_retimed):

@@ -84,18 +84,11 @@ def finalize_dataset(p: DataParams, dataset: Path, report_dir: Path | None = Non
         entry = json.loads(record_path(dataset, shard).read_text())
         entries.append({k: entry[k] for k in ("name", "rows", "sha256", "attempted")})
         rejects.update(entry["rejects"])
-    labels = np.concatenate([pq.read_table(dataset / e["name"], columns=["max_payload_kg"])
-                             .column("max_payload_kg").to_numpy() for e in entries]) if entries else np.zeros(0)
-    edges = np.arange(0, 19 + 1, 1.0)
-    hist, _ = np.histogram(np.clip(labels, 0, 18.999), bins=edges)
-    rows = int(sum(e["rows"] for e in entries))
+    labels, label_stats = dataset_labels(dataset, entries)
     manifest = {
         "format": "supernominal-dataset/1", "method": DATASET_METHOD, "params": asdict(p),
-        "rows": rows, "attempted": int(sum(e["attempted"] for e in entries)),
-        "rejects": dict(sorted(rejects.items())), "shards": entries,
-        "label_kg": {"p5": _pct(labels, 5), "p50": _pct(labels, 50), "p95": _pct(labels, 95),
-                     "min": _pct(labels, 0), "max": _pct(labels, 100)},
-        "label_histogram": {"edges_kg": edges.tolist(), "counts": hist.tolist()},
+        "rows": int(sum(e["rows"] for e in entries)), "attempted": int(sum(e["attempted"] for e in entries)),
+        "rejects": dict(sorted(rejects.items())), "shards": entries, **label_stats,
         "versions": library_versions(),
     }
     write_manifest(dataset / "manifest.json", manifest)
@@ -104,6 +97,18 @@ def finalize_dataset(p: DataParams, dataset: Path, report_dir: Path | None = Non
         plot_label_histogram(labels, report_dir / "label_histogram.png", manifest)
         write_manifest(report_dir / "datagen.json", {k: manifest[k] for k in ("rows", "attempted", "rejects", "label_kg")})
     return manifest
+
+
+def dataset_labels(dataset: Path, entries: list[dict]) -> tuple[np.ndarray, dict]:
+    """The labels `max_payload_kg` of the shards `entries` (names in `dataset`) and the manifest's
+    `label_kg` percentiles and `label_histogram` (1 kg bins) of them."""
+    labels = np.concatenate([pq.read_table(Path(dataset) / e["name"], columns=["max_payload_kg"])
+                             .column("max_payload_kg").to_numpy() for e in entries]) if entries else np.zeros(0)
+    edges = np.arange(0, 19 + 1, 1.0)
+    hist, _ = np.histogram(np.clip(labels, 0, 18.999), bins=edges)
+    return labels, {"label_kg": {"p5": _pct(labels, 5), "p50": _pct(labels, 50), "p95": _pct(labels, 95),
+                                 "min": _pct(labels, 0), "max": _pct(labels, 100)},
+                    "label_histogram": {"edges_kg": edges.tolist(), "counts": hist.tolist()}}
 
 
 def _pct(x: np.ndarray, q: float) -> float | None:

@@ -75,7 +75,7 @@ def retime_shard(src: str, name: str, limit_scale: float) -> dict:
 def retime_dataset(src: Path, dst: Path, limit_scale: float = 0.99, workers: int = 2) -> dict:
     """Every shard of the dataset `src` retimed into `dst` (shards already complete there are kept);
     returns the manifest written last."""
-    from pipeline.data.dataset import dataset_card, dir_lock, library_versions
+    from pipeline.data.dataset import dataset_card, dataset_labels, dir_lock, library_versions
     from pipeline.data.executor import ExecutorConfig, map_jobs
     from pipeline.core.tasks import write_atomic
     from pipeline.shards import verify_shard, write_manifest
@@ -123,21 +123,13 @@ def retime_dataset(src: Path, dst: Path, limit_scale: float = 0.99, workers: int
         rejects = Counter()
         for e in entries:
             rejects.update(e["rejects"])
-        import pyarrow.parquet as pq
-
-        labels = np.concatenate([pq.read_table(dst / e["name"], columns=["max_payload_kg"]).column(0).to_numpy()
-                                 for e in entries]) if entries else np.zeros(0)
-        edges = np.arange(0, 19 + 1, 1.0)
-        hist, _ = np.histogram(np.clip(labels, 0, 18.999), bins=edges)
+        _, label_stats = dataset_labels(dst, entries)
         manifest = {
             "format": "supernominal-dataset/1", "method": source.get("method"),
             "params": source.get("params", {}), "retimed": {"source": str(src), **job, "timing": "time-optimal"},
             "rows": int(sum(e["rows"] for e in entries)), "attempted": int(sum(e["attempted"] for e in entries)),
             "rejects": dict(sorted(rejects.items())),
-            "shards": [{k: e[k] for k in ("name", "rows", "sha256", "attempted")} for e in entries],
-            "label_kg": {"p5": _pct(labels, 5), "p50": _pct(labels, 50), "p95": _pct(labels, 95),
-                         "min": _pct(labels, 0), "max": _pct(labels, 100)},
-            "label_histogram": {"edges_kg": edges.tolist(), "counts": hist.tolist()},
+            "shards": [{k: e[k] for k in ("name", "rows", "sha256", "attempted")} for e in entries], **label_stats,
             "versions": library_versions(),
         }
         write_manifest(dst / "manifest.json", manifest)
@@ -148,10 +140,6 @@ def retime_dataset(src: Path, dst: Path, limit_scale: float = 0.99, workers: int
     finally:
         os.close(lock)
     return manifest
-
-
-def _pct(x: np.ndarray, q: float) -> float | None:
-    return round(float(np.percentile(x, q)), 4) if len(x) else None
 
 
 def register_cli(sub) -> None:

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.core.clearance import DEFAULT_CLEARANCE_M, keeps_clearance, min_clearance
+from pipeline.core.clearance import DEFAULT_CLEARANCE_M, ROUNDING_M, keeps_clearance, min_clearance
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator, Verdict
 
@@ -70,10 +70,13 @@ def run_task(planner: Planner, task: Task, validator: Validator) -> dict:
     success = bool(verdict is not None and verdict.valid)
     failure = "" if success else (outcome.failure or (f"SPEC 6.{verdict.condition}: {verdict.reason}"
                                                       if verdict is not None else "no trajectory"))
+    nearest = float("nan")
     if success:  # the planner's own promise, re-checked outside its planning time
-        kept = keeps_clearance(task.obstacles, traj.q, planner.clearance_m)
-        if not kept.kept:
-            success, failure = False, f"{planner.name} broke its clearance: {kept.reason()}"
+        nearest = min_clearance(task.obstacles, traj.q)
+        if nearest < planner.clearance_m - ROUNDING_M:  # closer than promised: only an endpoint may allow it
+            kept = keeps_clearance(task.obstacles, traj.q, planner.clearance_m)
+            if not kept.kept:
+                success, failure, nearest = False, f"{planner.name} broke its clearance: {kept.reason()}", float("nan")
     return {
         "task_id": task.id, "method": planner.name, "payload_kg": float(task.payload_kg), "success": success,
         "failure": failure, "plan_time_s": elapsed,
@@ -81,7 +84,7 @@ def run_task(planner: Planner, task: Task, validator: Validator) -> dict:
         "qd": None if traj is None else np.asarray(traj.qd), "qdd": None if traj is None else np.asarray(traj.qdd),
         "max_payload_kg": (verdict.max_payload_kg if verdict is not None and verdict.max_payload_kg is not None else float("nan")),
         "clearance_m": float(planner.clearance_m),
-        "min_clearance_m": min_clearance(task.obstacles, traj.q) if success else float("nan"),
+        "min_clearance_m": nearest,
         "info": outcome.info,
     }
 
