@@ -13,7 +13,8 @@ import torch
 
 from pipeline.core.robot import load_panda
 from pipeline.core.scene import BASE_LINK_PREFIX, Box, CollisionScene
-from pipeline.core.spheres import SPHERES_PER_LINK, TorchPanda, boxes_tensor, collision_cost, sphere_model
+from pipeline.core.spheres import (SPHERES_PER_LINK, TorchPanda, boxes_tensor, collision_cost,
+                                   collision_cost_and_grad, sphere_model)
 
 
 def random_boxes(rng: np.random.Generator, n: int) -> list[Box]:
@@ -138,3 +139,24 @@ def test_sphere_distance_is_a_lower_bound_of_the_exact_distance():
                 compared += 1
     assert compared > 2000
     assert slack >= 0.0, f"a sphere distance exceeds coal's by {-slack * 1000:.3f} mm"
+
+
+def test_closed_form_gradient_equals_autograd_of_the_cost():
+    """`collision_cost_and_grad` (the avoidance's and the guidance's closed form over the near
+    (sphere, box) pairs) gives `collision_cost` and its autograd gradient, in float64, on 6 batches of
+    paths through 5 random boxes: paths in contact and paths clear of every box alike."""
+    rng = np.random.default_rng(23)
+    panda_t = TorchPanda(torch.float64)
+    in_contact = 0
+    for _ in range(6):
+        boxes = boxes_tensor(random_boxes(rng, 5), torch.float64)
+        q = torch.tensor(self_free_configurations(rng, 200)[:12 * 2].reshape(12, 2, 7))
+        x = q.clone().requires_grad_(True)
+        cost = collision_cost(panda_t, x, boxes, 0.03)
+        (expected,) = torch.autograd.grad(cost.sum(), x)
+        got_cost, got_grad = collision_cost_and_grad(panda_t, q, boxes, 0.03)
+        torch.testing.assert_close(got_cost, cost.detach(), rtol=1e-10, atol=1e-12)
+        torch.testing.assert_close(got_grad, expected, rtol=1e-9, atol=1e-12)
+        in_contact += int((cost > 0).sum())
+        assert (got_grad[cost.detach() == 0] == 0).all()  # no contact, no push
+    assert 0 < in_contact < 72  # both kinds of path were compared

@@ -136,6 +136,11 @@ class TorchPanda:
         self.sphere_joint = torch.tensor(joints - 1)  # 0-based arm joint
         self.sphere_center = torch.tensor(centers, dtype=dtype)
         self.sphere_radius = torch.tensor(radii, dtype=dtype)
+        self._joints_used = sorted(set((joints - 1).tolist()))  # grouped by joint for `sphere_points`
+        grouped = np.concatenate([np.flatnonzero(joints - 1 == j) for j in self._joints_used])
+        self._centers_of = {j: self.sphere_center[torch.tensor(np.flatnonzero(joints - 1 == j))]
+                            for j in self._joints_used}
+        self._sphere_order = torch.tensor(np.argsort(grouped))  # back to the model's order
 
     def joint_frames(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """q (..., 7) -> world rotations (..., 7, 3, 3) and origins (..., 7, 3) of joints 1..7."""
@@ -155,10 +160,14 @@ class TorchPanda:
 
     def spheres(self, q: torch.Tensor) -> torch.Tensor:
         """World centers (..., S, 3) of the sphere model at q (..., 7)."""
-        rots, origins = self.joint_frames(q)
-        r = rots[..., self.sphere_joint, :, :]
-        p = origins[..., self.sphere_joint, :]
-        return p + (r @ self.sphere_center.unsqueeze(-1)).squeeze(-1)
+        return self.sphere_points(*self.joint_frames(q))
+
+    def sphere_points(self, rots: torch.Tensor, origins: torch.Tensor) -> torch.Tensor:
+        """World centers (..., S, 3) of the spheres, from the joint frames (`joint_frames`): each joint's
+        spheres in one product with its rotation."""
+        parts = [origins[..., j:j + 1, :] + self._centers_of[j] @ rots[..., j, :, :].transpose(-1, -2)
+                 for j in self._joints_used]
+        return torch.cat(parts, dim=-2)[..., self._sphere_order, :]
 
 
 def boxes_tensor(obstacles: list[Box], dtype=torch.float32) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -168,22 +177,86 @@ def boxes_tensor(obstacles: list[Box], dtype=torch.float32) -> tuple[torch.Tenso
     return centers, halves, rots
 
 
+def _near_boxes(panda_t: TorchPanda, pts: torch.Tensor, boxes, margin: float):
+    """The boxes (centers, half extents, rotations) whose bounding sphere some sphere at pts (..., S, 3)
+    comes within `margin` of: the others add exactly 0 to the cost and its gradient."""
+    centers, halves, rots = boxes
+    gap = torch.cdist(pts.reshape(-1, 3), centers) - halves.norm(dim=-1) - panda_t.sphere_radius.repeat(
+        pts[..., 0].numel() // len(panda_t.sphere_radius)).unsqueeze(-1)
+    near = torch.nonzero(gap.amin(dim=0) < margin).flatten()
+    if len(near) < len(centers):
+        return centers[near], halves[near], rots[near]
+    return centers, halves, rots
+
+
+def _box_frames(centers: torch.Tensor, rots: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(3, 3K) and (3K,) such that p @ frames - offsets = [R_k^T (p - c_k)]_k, every box in one product."""
+    k = len(centers)
+    frames = rots.permute(1, 0, 2).reshape(3, 3 * k)  # column block k: R_k, so p @ frames = [R_k^T p]_k
+    offsets = torch.einsum("kj,kji->ki", centers, rots).reshape(3 * k)  # R_k^T c_k
+    return frames, offsets
+
+
+@torch.no_grad()
+def collision_cost_and_grad(panda_t: TorchPanda, q: torch.Tensor, boxes,
+                            margin: float = 0.02) -> tuple[torch.Tensor, torch.Tensor]:
+    """`collision_cost` of q (B, N, 7) -> (B,) and its gradient with respect to q (B, N, 7), in closed
+    form rather than by autograd (the avoidance's and the guidance's hot loop). The signed distances
+    of the spheres that some box's bounding sphere comes near, to those boxes, come from one matrix
+    product, as in `collision_cost`; the gradient is then formed for the (sphere, box) pairs that
+    penetrate only (few: most of a path is clear). The cost's gradient at a sphere center p_s is f_s = sum_k -2 pen_sk grad sd_k(p_s); a
+    revolute joint i with world axis z_i at o_i moves every sphere beyond it at z_i x (p_s - o_i), so
+    dcost/dq_i = z_i . (sum p_s x f_s - o_i x sum f_s), the sums over the spheres of joints i..7 (a
+    reverse cumulative sum over the joints)."""
+    rots_j, origins = panda_t.joint_frames(q)  # (B, N, 7, 3, 3), (B, N, 7, 3)
+    pts = panda_t.sphere_points(rots_j, origins)  # (B, N, S, 3)
+    centers, halves, rots = boxes
+    flat = pts.reshape(-1, 3)
+    reach = panda_t.sphere_radius.repeat(flat.shape[0] // len(panda_t.sphere_radius)) + margin
+    # the spheres and boxes that can touch (by the boxes' bounding spheres): the others add exactly 0
+    maybe = torch.cdist(flat, centers) - halves.norm(dim=-1) < reach.unsqueeze(-1)
+    near_box = torch.nonzero(maybe.any(dim=0)).flatten()
+    near_pt = torch.nonzero(maybe.any(dim=1)).flatten()
+    centers, halves, rots = centers[near_box], halves[near_box], rots[near_box]
+    k = len(centers)
+    frames, offsets = _box_frames(centers, rots)
+    local = (flat[near_pt] @ frames - offsets).view(-1, k, 3)  # (P', K', 3): R_k^T (p - c_k)
+    d = local.abs() - halves
+    out = torch.clamp(d, min=0.0)
+    outside = torch.linalg.norm(out, dim=-1)
+    pen = torch.relu(reach[near_pt].unsqueeze(-1) - outside - torch.clamp(d.amax(dim=-1), max=0.0))  # (P', K')
+    per_point = torch.zeros(flat.shape[0], dtype=q.dtype).index_add_(0, near_pt, (pen**2).sum(-1))
+    cost = per_point.reshape(pts.shape[:-1]).sum(dim=(-1, -2))
+    jp, ik = torch.nonzero(pen, as_tuple=True)  # the penetrating pairs: the only ones with a gradient
+    local_c, d_c, out_c, outside_c = local[jp, ik], d[jp, ik], out[jp, ik], outside[jp, ik]
+    ip = near_pt[jp]
+    # grad of the signed distance in the box's frame: outside, the unit vector from the box to the
+    # point; inside, the outward normal of the nearest face
+    g_local = torch.where((outside_c > 0).unsqueeze(-1), out_c / outside_c.clamp(min=1e-12).unsqueeze(-1),
+                          torch.nn.functional.one_hot(d_c.argmax(dim=-1), 3).to(q.dtype)) * torch.sign(local_c)
+    g_world = (rots.index_select(0, ik) * g_local.unsqueeze(-2)).sum(-1)  # R_k g_local
+    f = torch.zeros_like(flat).index_add_(0, ip, -2.0 * pen[jp, ik].unsqueeze(-1) * g_world).reshape(pts.shape)
+    joint = panda_t.sphere_joint
+    torque = torch.linalg.cross(pts, f, dim=-1)
+    per_joint_f = torch.zeros(*f.shape[:-2], 7, 3, dtype=q.dtype).index_add_(-2, joint, f)
+    per_joint_m = torch.zeros_like(per_joint_f).index_add_(-2, joint, torque)
+    f_beyond = per_joint_f.flip(-2).cumsum(-2).flip(-2)  # spheres of joints i..7
+    m_beyond = per_joint_m.flip(-2).cumsum(-2).flip(-2)
+    axes = rots_j[..., :, 2]  # (B, N, 7, 3): joint i's axis (its frame's z) in the world
+    grad = (axes * (m_beyond - torch.linalg.cross(origins, f_beyond, dim=-1))).sum(-1)
+    return cost, grad
+
+
 def collision_cost(panda_t: TorchPanda, q: torch.Tensor, boxes, margin: float = 0.02) -> torch.Tensor:
     """Sum over spheres and boxes of relu(radius + margin - signed distance)^2, per leading batch
     element of q (B, N, 7) -> (B,). Every sphere center goes into every box's frame in one matrix
     product (the boxes' rotations side by side), not one small product per pair; boxes that no sphere
     comes near (by the boxes' bounding spheres) are left out first, which changes nothing."""
-    centers, halves, rots = boxes
     pts = panda_t.spheres(q)  # (B, N, S, 3)
     with torch.no_grad():  # boxes whose bounding sphere no sphere comes within margin of add exactly 0
-        gap = torch.cdist(pts.reshape(-1, 3), centers) - halves.norm(dim=-1) - panda_t.sphere_radius.repeat(
-            pts[..., 0].numel() // len(panda_t.sphere_radius)).unsqueeze(-1)
-        near = torch.nonzero(gap.amin(dim=0) < margin).flatten()
-    if len(near) < len(centers):
-        centers, halves, rots = centers[near], halves[near], rots[near]
+        centers, halves, rots = _near_boxes(panda_t, pts, boxes, margin)
     k = len(centers)
-    frames = rots.permute(1, 0, 2).reshape(3, 3 * k)  # column block k: R_k, so p @ frames = [R_k^T p]_k
-    offsets = torch.einsum("kj,kji->ki", centers, rots).reshape(3 * k)  # R_k^T c_k
+    frames, offsets = _box_frames(centers, rots)
     local = (pts @ frames - offsets).unflatten(-1, (k, 3))  # (B, N, S, K, 3): R_k^T (p - c_k)
     d = local.abs() - halves
     outside = torch.linalg.norm(torch.clamp(d, min=0.0), dim=-1)

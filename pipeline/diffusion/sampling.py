@@ -31,7 +31,7 @@ import torch
 
 from pipeline.core.dynamics import PayloadDynamics
 from pipeline.core.robot import Q_MAX, Q_MIN
-from pipeline.core.spheres import TorchPanda, boxes_tensor, collision_cost
+from pipeline.core.spheres import TorchPanda, boxes_tensor, collision_cost_and_grad
 from pipeline.core.tasks import Task
 from pipeline.diffusion.checkpoint import load_checkpoint
 from pipeline.diffusion.conditioning import planning_conditioning
@@ -331,11 +331,9 @@ class DiffusionPlanner(Planner):
         return self.norm.unnormalize(x.numpy().astype(np.float64))
 
     def _guide(self, x: torch.Tensor, boxes) -> torch.Tensor:
-        with torch.enable_grad():
-            qn = x[:, :, :7].clone().requires_grad_(True)
-            q = (qn + 1.0) * self._q_scale + torch.tensor(self.norm.lo[:7], dtype=torch.float32)
-            cost = collision_cost(self.torch_panda, q, boxes, self.cfg.guidance_margin_m).sum()
-            (grad,) = torch.autograd.grad(cost, qn)
+        q = (x[:, :, :7] + 1.0) * self._q_scale + torch.tensor(self.norm.lo[:7], dtype=torch.float32)
+        _, grad = collision_cost_and_grad(self.torch_panda, q, boxes, self.cfg.guidance_margin_m)
+        grad = grad * self._q_scale  # d cost / d normalized q
         x = x.clone()
         x[:, :, :7] -= self.cfg.guidance_beta * grad.clamp(-10.0, 10.0)
         return x

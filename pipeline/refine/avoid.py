@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from pipeline.core.robot import Q_MAX, Q_MIN
-from pipeline.core.spheres import TorchPanda, boxes_tensor, collision_cost
+from pipeline.core.spheres import TorchPanda, boxes_tensor, collision_cost_and_grad
 from pipeline.core.tasks import Task
 from pipeline.core.validity import first_collision
 from pipeline.refine.config import RefineConfig
@@ -49,14 +49,12 @@ def avoid_collisions(task: Task, q: np.ndarray, config: RefineConfig, panda: Tor
     inner = torch.tensor(q[:, 1:-1], dtype=torch.float32)
     ends = torch.tensor(q[:, [0, -1]], dtype=torch.float32)
     for step in range(config.avoid_steps):
-        with torch.enable_grad():
-            x = inner[active].requires_grad_(True)
-            path = torch.cat([ends[active, :1], x, ends[active, 1:]], dim=1)
-            cost = collision_cost(panda, path, boxes, config.avoid_margin_m).sum()
-            (grad,) = torch.autograd.grad(cost, x)
-        move = torch.einsum("ij,bjk->bik", smooth, grad)
+        x = inner[active]
+        _, grad = collision_cost_and_grad(panda, torch.cat([ends[active, :1], x, ends[active, 1:]], dim=1), boxes,
+                                          config.avoid_margin_m)
+        move = torch.einsum("ij,bjk->bik", smooth, grad[:, 1:-1])
         move *= config.avoid_step_rad / move.abs().amax(dim=(1, 2), keepdim=True).clamp(min=1e-12)
-        inner[active] = torch.maximum(torch.minimum(x.detach() - move, hi), lo)
+        inner[active] = torch.maximum(torch.minimum(x - move, hi), lo)
         last = step + 1 == config.avoid_steps or time.perf_counter() >= deadline
         if last or (step + 1) % config.avoid_check_every == 0:
             q[active, 1:-1] = inner[active].numpy()
