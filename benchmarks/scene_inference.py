@@ -38,6 +38,7 @@ VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineCon
     "no-escape": {"escape_m": 0.0},
     "no-avoidance-no-escape": {"avoid_steps": 0, "escape_m": 0.0},
     "no-guidance-no-avoidance-no-escape": {"guidance_beta": 0.0, "avoid_steps": 0, "escape_m": 0.0},
+    "no-repair-after-avoidance": {"repair_after_avoid": False},
     "seeds-16": {"candidates": 16},
     "avoid-150": {"avoid_steps": 150},
     "random-weights": {"random_weights": 0},

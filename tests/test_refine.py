@@ -101,6 +101,26 @@ def test_a_path_that_cannot_hold_the_payload_at_rest_is_repaired(validator):
     assert verdict.valid, verdict.reason
 
 
+def test_an_avoided_path_that_cannot_hold_the_payload_is_repaired_again(validator):
+    """The 9 kg repair task with a box where the repaired path's wrist passes: the avoidance frees the
+    path but knows no torque, so without the second repair every candidate fails on static torque;
+    with it (the default) every candidate is a valid trajectory."""
+    start = np.array([-0.3269, -0.1707, -0.375, -2.6584, -0.1037, 2.4966, 0.8852])
+    goal = np.array([-2.6095, -1.7628, 1.384, -1.403, 1.7936, 1.4224, -1.2976])
+    task = Task("repair-avoid", start, goal, 9.0, [TABLE, Box((0.239, -0.295, 0.617), (0.05, 0.05, 0.05), (0, 0, 0, 1))])
+    line = straight(task)
+    assert first_collision(task, line[0]) >= 0
+    without = Refiner(RefineConfig(repair_after_avoid=False), validator.dynamics)
+    assert list(without.refine(task, line, avoid_until=time.perf_counter() + 30.0)) == [STATIC_TORQUE_FAILURE] * 2
+    candidates = list(Refiner(RefineConfig(), validator.dynamics).refine(task, line, avoid_until=time.perf_counter() + 30.0))
+    assert len(candidates) == 2
+    for moved in candidates:
+        assert isinstance(moved, Trajectory), moved
+        assert first_collision(task, moved.q) < 0
+        verdict = validator.check(task, moved.t, moved.q, moved.qd, moved.qdd)
+        assert verdict.valid, verdict.reason
+
+
 def test_sampled_derivatives_are_projected_and_kept_consistent(spec_tasks, refiner, validator):
     """Positions with velocity and acceleration channels that disagree with them (as a sampler's do) come
     out integrating consistently (SPEC 6.4 after the timing) and start and end at rest."""

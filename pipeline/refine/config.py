@@ -40,6 +40,8 @@ class RefineConfig:
     avoid_step_rad: float = 0.03  # largest joint change of any state per avoidance step
     avoid_check_every: int = 10  # re-derivation and exact collision check of the paths still moving, every this many steps
     avoid_margin_m: float = 0.02  # clearance the avoidance's sphere-model penetration cost asks for
+    repair_after_avoid: bool = True  # the avoided paths that cannot hold the payload at rest inside (the
+    # descent knows no torque) go through the static-torque repair again, kept where still free
     escape_m: float = 0.12  # escape moves (`escape.py`, with the avoidance): colliding candidates also go
     # start -> a retreat of the hand this far back -> the sampled path -> the goal's retreat -> goal (0 = off)
     escape_fraction: float = 0.2  # share of a path's states on each straight move to or from a retreat

@@ -6,7 +6,8 @@ normalized time (positions, optionally with the sampler's own velocities and acc
 2. the static-torque repair of paths that cannot hold the payload at rest inside (`repair.py`);
 3. a collision screen of each path (SPEC 6.7 on the positions, which a time scaling leaves alone;
    remembered, so the validator does not repeat it) and, when the caller allows the time, the
-   covariant collision avoidance of the colliding ones (`avoid.py`);
+   covariant collision avoidance of the colliding ones (`avoid.py`), the avoided paths repaired again
+   where the descent left them unable to hold the payload;
 4. the timing at the target payload (`timing.py`): uniform, or time-optimal (by default only for the
    candidate being accepted: the others are screened with the uniform timing), the accepted one first
    along its shortcut path (`shortcut.py`: the farthest samples that straight, clear segments reach).
@@ -184,8 +185,23 @@ class Refiner:
             paths = np.concatenate([paths, escaped[0][still]])
             sources += [colliding[j] for j in still]
         moved = avoid_collisions(task, paths, self.config, self.sphere_model, deadline)
+        if self.config.repair_after_avoid and self.config.repair_steps:
+            moved = self._repaired_if_free(task, moved)
         for j, i in enumerate(sources):
             yield self._timed(task, moved[0][j], moved[1][j], moved[2][j], durations[i])
+
+    def _repaired_if_free(self, task: Task, profiles):
+        """The profiles with the paths that the static-torque repair changes replaced by their repair,
+        where the repaired path is still free (SPEC 6.7, exact); the others as they were."""
+        q, dq, ddq = profiles
+        fixed = repaired_profiles(task, q, dq, ddq, self.dynamics, self.config, self._repair_metric)
+        if fixed[0] is q:
+            return profiles
+        q, dq, ddq = q.copy(), dq.copy(), ddq.copy()
+        for j in range(len(q)):
+            if not np.array_equal(fixed[0][j], q[j]) and first_collision(task, fixed[0][j]) < 0:
+                q[j], dq[j], ddq[j] = fixed[0][j], fixed[1][j], fixed[2][j]
+        return q, dq, ddq
 
     def _retreats(self, task: Task):
         """`escape.retreats` of the task's ends, remembered for the last task (a plan's batches share them)."""
