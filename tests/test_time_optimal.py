@@ -147,3 +147,25 @@ def test_toppra_torque_jerk_refuses_an_infeasible_task():
     task = Task("too-heavy", SRDF_DEFAULT.copy(), SRDF_DEFAULT + 0.3 * np.eye(7)[0], 40.0, [TABLE])
     outcome = ToppraTorqueJerk(time_budget_s=2.0).plan(task, time.perf_counter() + 2.0)
     assert outcome.trajectory is None and "static torque" in outcome.failure
+
+
+def test_a_path_near_the_static_torque_limit_is_timed(dynamics, validator):
+    """A path the diffusion planner's chain gave in a shelf at 5 kg (tests/data), whose interior holds
+    the payload at rest within 1.5% of tau_max: where rest needs more than the scaled limit, the motion
+    still gets only a share of the room left, so that backing off slows it there too, and the timing
+    is valid and executable (with the whole room it broke the torque limit between gridpoints at every
+    limit scale tried)."""
+    import json
+    from pathlib import Path
+
+    from pipeline.core.robot import TAU_MAX
+    from pipeline.core.tasks import parse_tasks
+
+    doc = json.loads((Path(__file__).parent / "data" / "near_static_limit_path.json").read_text())
+    (task,) = parse_tasks(doc["tasks"])
+    q = np.asarray(doc["q"])
+    rest = np.abs(dynamics.static_torque(q, task.payload_kg)) / TAU_MAX
+    assert 0.98 < rest.max() < 1.0
+    result = time_optimal_timing(task, q, dynamics, samples=len(q), limit_scale=0.995)
+    assert result.trajectory is not None, result.failure
+    _assert_valid_and_executable(task, result.trajectory, validator, dynamics)

@@ -74,7 +74,7 @@ class TimeOptimalConfig:
     friction_share: float = 0.5
     backoff: float = 0.97
     backoff_margin: float = 0.01
-    attempts: int = 4
+    attempts: int = 8
 
     def __post_init__(self):
         if self.gridpoints < 3:
@@ -187,8 +187,13 @@ def _acceleration_bounds(coef: PathCoefficients, limit_scale: float, friction_sh
     u_hi (M, 2*7 rows: acceleration, torque), and the velocity limit x <= x_velocity (M,), which also holds the rows whose u-coefficient
     vanishes and the friction speed cap (none when `friction_share` is None); None when rest at either
     end breaks a torque limit."""
-    # the scale is a margin for motion: where rest alone needs more, the limit itself applies
-    tau_lim = np.where(np.abs(coef.c) > limit_scale * TAU_MAX, TAU_MAX, limit_scale * TAU_MAX)
+    # the scale is a margin for motion; where rest alone needs more, motion gets that share of the room
+    # rest leaves (so that a backed-off scale also slows the motion there, where the torque between
+    # gridpoints and after the smoothing reaches the limit first)
+    rest = np.abs(coef.c)
+    # (none where rest alone breaks the limit: the arm passes there only moving, against the limit itself)
+    room = np.maximum(TAU_MAX - rest, 0.0)
+    tau_lim = np.where(rest > limit_scale * TAU_MAX, np.minimum(rest + limit_scale * room, TAU_MAX), limit_scale * TAU_MAX)
     if np.any(np.abs(coef.c[[0, -1]]) > TAU_MAX):
         return None  # the ends are at rest; inside, motion itself may carry the arm through
     speed_sq = np.min((limit_scale * QD_MAX) ** 2 / np.maximum(coef.dq**2, 1e-300), axis=1)
