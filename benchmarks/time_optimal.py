@@ -1,10 +1,14 @@
-"""Timing the same OMPL paths three ways: uniform scaling, plain TOPP-RA, time-optimal jerk-limited.
+"""Timing the same paths three ways: uniform scaling, plain TOPP-RA, time-optimal jerk-limited.
 
-    python benchmarks/time_optimal.py [--tasks 51] [--seed 7031] [--payloads 3 6 9] [--limit-scale 0.98]
+    python benchmarks/time_optimal.py [--tasks 51] [--seed 7031] [--family tabletop] [--source ompl]
+        [--payloads 3 6 9] [--limit-scale 0.98]
         [--samples 64] [--repeat 1] [--out reports/time_optimal.json]
 
-Tabletop tasks are sampled with `pipeline.task_sampler.sample_tasks`; each task's RRTConnect path
-(`pipeline.plan.plan_path`, OMPL seeded once) is timed at every payload by
+Tabletop tasks are sampled with `pipeline.task_sampler.sample_tasks` (`--family` another procedural
+scene family: `sample_task(..., family=...)`, task k from the generator seeded by (seed, k), those for
+which the sampler finds a task); each task's RRTConnect path (`pipeline.plan.plan_path`, OMPL seeded
+once) is timed at every payload (`--source diffusion`: instead, at each payload, the positions of the
+trajectory `diffusion-ddim` plans there with its default network, 2 s budget) by
 
 - `uniform`: the path (arc-length spline) along a rest-to-rest quintic time law in normalized time,
   stretched uniformly to `core.retime.minimal_duration`;
@@ -44,7 +48,7 @@ from pipeline.core.validity import Validator
 from pipeline.plan import PlannerConfig, plan_path, seed_process
 from pipeline.planners.base import endpoint_payload_failure
 from pipeline.refine.time_optimal import time_optimal_timing
-from pipeline.task_sampler import sample_tasks
+from pipeline.task_sampler import FAMILIES, sample_task, sample_tasks
 from pipeline.timeparam import TimingConfig, time_path
 
 METHODS = ("uniform", "toppra", "time-optimal", "time-optimal-64")
@@ -125,21 +129,38 @@ def run(args) -> dict:
     seed_process(args.seed)
     dynamics = PayloadDynamics()
     validator = Validator(dynamics)
-    base = sample_tasks(args.tasks, seed=args.seed, payload_kg=0.0, prefix="to")
+    if args.family == "tabletop":
+        base = sample_tasks(args.tasks, seed=args.seed, payload_kg=0.0, prefix="to")
+    else:  # a procedural scene family: task k from its own generator seeded by (seed, k), when one is found
+        base = [t for k in range(args.tasks)
+                if (t := sample_task(f"to-{args.family}-{k}", np.random.default_rng([args.seed, k]), 0.0,
+                                     family=args.family)) is not None]
     rows = []
+    planner = None
+    if args.source == "diffusion":
+        from pipeline.planners import make_planner
+
+        planner = make_planner("diffusion-ddim", budget_s=2.0, seed=0)
+        planner.prepare()
     for task0 in base:
-        path = plan_path(task0, PlannerConfig())
-        if path.waypoints is None:
-            continue
+        if planner is None:
+            path = plan_path(task0, PlannerConfig()).waypoints
+            if path is None:
+                continue
         for payload in args.payloads:
             task = task0.with_payload(payload)
             if endpoint_payload_failure(task, dynamics):
                 continue
-            row = {"task_id": task.id, "payload_kg": payload, "waypoints": len(path.waypoints)}
-            line = quintic_profile(path.waypoints, args.samples)[0]  # the path at the planner's N states
-            timed = {"uniform": _uniform(task, path.waypoints, dynamics, args),
-                     "toppra": _toppra(task, path.waypoints, dynamics, args)}
-            for name, q_in in (("time-optimal", path.waypoints), ("time-optimal-64", line)):
+            if planner is not None:  # the positions of the diffusion planner's trajectory at this payload
+                outcome = planner.plan(task, time.perf_counter() + planner.time_budget_s)
+                if outcome.trajectory is None:
+                    continue
+                path = outcome.trajectory.q
+            row = {"task_id": task.id, "payload_kg": payload, "waypoints": len(path)}
+            line = quintic_profile(path, args.samples)[0]  # the path at the planner's N states
+            timed = {"uniform": _uniform(task, path, dynamics, args),
+                     "toppra": _toppra(task, path, dynamics, args)}
+            for name, q_in in (("time-optimal", path), ("time-optimal-64", line)):
                 traj, cost, least, result = _time_optimal(task, q_in, dynamics, args, validator)
                 timed[name] = (traj, cost, least)
                 row[f"{name}_attempts"] = result.attempts
@@ -188,7 +209,8 @@ def run(args) -> dict:
     ratio_t = _stats(r["time-optimal_duration_s"] / r["toppra_duration_s"] for r in both_t)
     return {"command": " ".join([Path(sys.argv[0]).as_posix()] + sys.argv[1:]), "git_commit": _git_commit(),
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-            "settings": {"tasks": args.tasks, "seed": args.seed, "payloads": args.payloads,
+            "settings": {"tasks": args.tasks, "seed": args.seed, "family": args.family, "source": args.source,
+                         "payloads": args.payloads,
                          "limit_scale": args.limit_scale, "samples": args.samples, "repeat": args.repeat},
             "paths": len(rows), "summary": summary,
             "duration_ratio_time_optimal_to_uniform": ratio, "duration_ratio_time_optimal_to_toppra": ratio_t,
@@ -225,6 +247,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", type=int, default=51)
     ap.add_argument("--seed", type=int, default=7031)
+    ap.add_argument("--family", default="tabletop", help="scene family of the tasks (pipeline.task_sampler.FAMILIES)")
+    ap.add_argument("--source", choices=["ompl", "diffusion"], default="ompl",
+                    help="whose paths are timed: OMPL's RRTConnect (one per task) or the diffusion planner's "
+                         "(its accepted trajectory's positions, one per task and payload)")
     ap.add_argument("--payloads", type=float, nargs="+", default=[3.0, 6.0, 9.0])
     ap.add_argument("--limit-scale", type=float, default=0.98)
     ap.add_argument("--samples", type=int, default=64)
@@ -235,6 +261,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.tasks < 1:
         ap.error(f"--tasks must be >= 1, got {args.tasks}")
+    if args.family not in FAMILIES:
+        ap.error(f"--family: unknown family {args.family!r}; one of {list(FAMILIES)}")
     if any(not np.isfinite(m) or m < 0 for m in args.payloads):
         ap.error(f"--payloads must be finite and >= 0 kg, got {args.payloads}")
     if not 0 < args.limit_scale <= 1:

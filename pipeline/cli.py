@@ -10,13 +10,15 @@ from pathlib import Path
 
 def _cmd_tasks(args) -> int:
     from pipeline.core.tasks import save_tasks
-    from pipeline.task_sampler import sample_tasks
+    from pipeline.task_sampler import FAMILIES, sample_tasks
 
+    if args.family not in FAMILIES:
+        raise ValueError(f"--family must be one of {list(FAMILIES)}, got {args.family!r}")
     if args.n < 1:
         raise ValueError(f"--n must be >= 1, got {args.n}")
     if args.payload < 0:
         raise ValueError(f"--payload must be >= 0 kg, got {args.payload}")
-    tasks = sample_tasks(args.n, args.seed, args.payload, prefix=args.prefix, progress=True)
+    tasks = sample_tasks(args.n, args.seed, args.payload, prefix=args.prefix, progress=True, family=args.family)
     save_tasks(args.out, tasks)
     print(f"wrote {len(tasks)} tasks to {args.out}")
     return 0
@@ -131,8 +133,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="supernominal", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("tasks", help="sample a SPEC section 4 task file of the tabletop family")
+    p = sub.add_parser("tasks", help="sample a SPEC section 4 task file (the tabletop family, or a scene family)")
     p.add_argument("--n", type=int, required=True)
+    p.add_argument("--family", default="tabletop",
+                   help="scene family: tabletop (SPEC section 3), shelf, cage, bin, clutter or under")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--payload", type=float, default=3.0, help="payload_kg of every task (default 3)")
     p.add_argument("--prefix", default="t")

@@ -222,15 +222,26 @@ def sample_task(task_id: str, rng: np.random.Generator, payload_kg: float = 0.0,
     return None
 
 
-def sample_tasks(n: int, seed: int, payload_kg: float = 0.0, prefix: str = "t", progress: bool = False) -> list[Task]:
-    """n tasks, reproducible for a seed: task k uses its own generator seeded by (seed, k)."""
+FAMILY_RETRIES = 8  # generators tried per task of a scene family (some scenes leave no collision-free IK pair)
+
+
+def sample_tasks(n: int, seed: int, payload_kg: float = 0.0, prefix: str = "t", progress: bool = False,
+                 family: str = "tabletop") -> list[Task]:
+    """n tasks of `family`, reproducible for a seed: task k uses its own generator seeded by (seed, k)
+    (a scene family, where that scene gives no task, the next of (seed, k, 1), (seed, k, 2), ...)."""
     from tqdm import tqdm
 
+    if family not in FAMILIES:
+        raise ValueError(f"unknown scene family {family!r}; one of {list(FAMILIES)}")
+    tries = 1 if family == "tabletop" else FAMILY_RETRIES
     tasks = []
     for k in tqdm(range(n), desc="sampling tasks", disable=not progress, unit="task"):
-        rng = np.random.default_rng([seed, k])
-        task = sample_task(f"{prefix}{seed}-{k:05d}", rng, payload_kg)
+        for j in range(tries):
+            rng = np.random.default_rng([seed, k] if j == 0 else [seed, k, j])
+            task = sample_task(f"{prefix}{seed}-{k:05d}", rng, payload_kg, family=family)
+            if task is not None:
+                break
         if task is None:
-            raise RuntimeError(f"could not sample task {k} for seed {seed}")
+            raise RuntimeError(f"could not sample task {k} of family {family!r} for seed {seed}")
         tasks.append(task)
     return tasks

@@ -128,3 +128,24 @@ def test_family_mix_and_unknown_family():
     assert set(mix) == set(FAMILIES) and abs(sum(mix.values()) - 1.0) < 1e-12
     with pytest.raises(ValueError, match="drawer"):
         sample_task("t", np.random.default_rng(0), family="drawer")
+
+
+def test_task_files_of_a_scene_family_are_reproducible(tmp_path):
+    """`supernominal tasks --family shelf` writes the same shelf tasks for the same seed (each with the
+    shelf's boxes beside the table, its ends collision-free), other tasks for another seed, and
+    refuses an unknown family with a message and no file."""
+    from pipeline.cli import main
+    from pipeline.core.tasks import load_tasks
+    from pipeline.core.validity import first_collision
+
+    out = [tmp_path / f"{name}.json" for name in ("a", "b", "c")]
+    for path, seed in zip(out, (5, 5, 6)):
+        assert main(["tasks", "--n", "3", "--family", "shelf", "--seed", str(seed), "--out", str(path)]) == 0
+    a, b, c = (load_tasks(p) for p in out)
+    assert out[0].read_bytes() == out[1].read_bytes()
+    assert len(c) == 3 and not np.allclose(a[0].start, c[0].start)
+    for task in a:
+        assert len(task.obstacles) > 3
+        assert first_collision(task, task.start[None]) < 0 and first_collision(task, task.goal[None]) < 0
+    assert main(["tasks", "--n", "3", "--family", "drawer", "--out", str(tmp_path / "d.json")]) != 0
+    assert not (tmp_path / "d.json").exists()
