@@ -93,11 +93,12 @@ def test_bad_params_are_rejected_with_the_key_named():
         DataParams.from_dict({"executor": "slurm"})
 
 
-def test_cli_tasks_then_validate_rejects_bad_file(tmp_path):
+def test_cli_tasks_then_validate_rejects_bad_file(tmp_path, capsys):
+    """`tasks` through the CLI's entry point in this process; `validate` of the broken file in its own."""
+    from pipeline.cli import main
+
     out = tmp_path / "tasks.json"
-    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "tasks", "--n", "2", "--seed", "3", "--out", str(out)],
-                         capture_output=True, text=True)
-    assert run.returncode == 0, run.stderr
+    assert main(["tasks", "--n", "2", "--seed", "3", "--out", str(out)]) == 0
     tasks = load_tasks(out)
     assert len(tasks) == 2 and all(t.payload_kg == 3.0 for t in tasks)
     doc = json.loads(out.read_text())

@@ -311,25 +311,27 @@ def test_planned_trajectories_are_validated(overfit):
     assert heavy.trajectory is None and "static torque" in heavy.failure and heavy.info["candidates"] == 0
 
 
-def test_plan_cli_on_two_tasks(overfit, tmp_path):
+def test_plan_cli_on_two_tasks(overfit, tmp_path, capsys):
+    """`supernominal plan` in its own process on a task file; the task file, the re-validation and the
+    refused encoding through the same entry point in this process."""
+    from pipeline.cli import main
+
     root, _ = overfit
     tasks = tmp_path / "tasks.json"
-    run = subprocess.run([sys.executable, "-m", "pipeline.cli", "tasks", "--n", "2", "--seed", "8", "--out", str(tasks)],
-                         capture_output=True, text=True)
-    assert run.returncode == 0, run.stderr
+    assert main(["tasks", "--n", "2", "--seed", "8", "--out", str(tasks)]) == 0
     out = tmp_path / "out.parquet"
     run = subprocess.run([sys.executable, "-m", "pipeline.cli", "plan", str(tasks), "--method", "diffusion-ddim",
-                          "--checkpoint", str(root / "m.pt"), "--out", str(out)], capture_output=True, text=True)
+                          "--checkpoint", str(root / "m.pt"), "--budget", "2", "--out", str(out)], capture_output=True,
+                         text=True)
     assert run.returncode == 0, run.stderr
     table = pq.read_table(out)
     assert table.num_rows == 2 and table.column("method").to_pylist() == ["diffusion-ddim/one-hot"] * 2
     assert all(t >= 0 for t in table.column("plan_time_s").to_pylist())
-    check = subprocess.run([sys.executable, "-m", "pipeline.cli", "validate", str(tasks), str(out)],
-                           capture_output=True, text=True)
-    assert check.returncode == 0, check.stdout + check.stderr  # every row marked successful re-validates
-    bad = subprocess.run([sys.executable, "-m", "pipeline.cli", "plan", str(tasks), "--method", "diffusion-ddim",
-                          "--encoding", "bogus", "--out", str(tmp_path / "x.parquet")], capture_output=True, text=True)
-    assert bad.returncode == 2 and "bogus" in bad.stderr and "Traceback" not in bad.stderr
+    capsys.readouterr()
+    assert main(["validate", str(tasks), str(out)]) == 0, capsys.readouterr()  # every successful row re-validates
+    assert main(["plan", str(tasks), "--method", "diffusion-ddim", "--encoding", "bogus",
+                 "--out", str(tmp_path / "x.parquet")]) == 2
+    assert "bogus" in capsys.readouterr().err
     assert not (tmp_path / "x.parquet").exists()
 
 

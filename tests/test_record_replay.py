@@ -324,18 +324,20 @@ def test_rerun_mcap_convert(tmp_path, recorded):
     assert "/t0001/diffusion_ddim_one_hot/torque_fraction - data columns: [Scalars:scalars]" in printed.stdout
 
 
-def test_replay_cli(tmp_path, recorded):
+def test_replay_cli(tmp_path, recorded, capsys):
+    """`supernominal replay` in its own process; the refused task through the same entry point in this one."""
     import subprocess
     import sys
+
+    from pipeline.cli import main
 
     out = tmp_path / "cli.rrd"
     run = subprocess.run([sys.executable, "-m", "pipeline.cli", "replay", str(recorded["path"]), "--task", "t0002",
                           "--save", str(out)], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
     assert out.exists() and out.stat().st_size > 1000
-    bad = subprocess.run([sys.executable, "-m", "pipeline.cli", "replay", str(recorded["path"]), "--task", "nope",
-                          "--save", str(tmp_path / "x.rrd")], capture_output=True, text=True)
-    assert bad.returncode == 2 and "nope" in bad.stderr and "Traceback" not in bad.stderr
+    assert main(["replay", str(recorded["path"]), "--task", "nope", "--save", str(tmp_path / "x.rrd")]) == 2
+    assert "nope" in capsys.readouterr().err
     assert not (tmp_path / "x.rrd").exists()
 
 

@@ -249,13 +249,22 @@ def good_params(tmp_path):
     (["--n", "3", "--address", "127.0.0.1:6379"], None, "pass --executor ray"),
     (["--n", "3", "--executor", "ray", "--address", "not-an-address"], None, "is not auto, HOST:PORT"),
 ])
-def test_bad_datagen_input_fails_with_a_message_and_writes_nothing(tmp_path, good_params, extra, params_doc, expect):
+def test_bad_datagen_input_fails_with_a_message_and_writes_nothing(tmp_path, good_params, extra, params_doc, expect,
+                                                                  monkeypatch, capsys):
+    """Through the CLI's entry point in this process (the installed command's own process is tested
+    below): an exception escaping `main` fails the test as a traceback would."""
+    from pipeline.cli import main
+
     params = good_params if params_doc is None else _write_params(tmp_path / "bad.yaml", **params_doc)
     out = tmp_path / "out"
-    res, _ = _cli(tmp_path, "datagen", *extra, "--params", str(params), "--out", str(out))
-    assert res.returncode != 0
-    assert expect in res.stderr, res.stderr
-    assert "Traceback" not in res.stderr
+    monkeypatch.chdir(tmp_path)
+    try:
+        code = main(["datagen", *extra, "--params", str(params), "--out", str(out)])
+    except SystemExit as exc:  # argparse's own usage errors
+        code = exc.code
+    assert code != 0
+    stderr = capsys.readouterr().err
+    assert expect in stderr, stderr
     assert not out.exists()
 
 
