@@ -177,16 +177,13 @@ def boxes_tensor(obstacles: list[Box], dtype=torch.float32) -> tuple[torch.Tenso
     return centers, halves, rots
 
 
-def _near_boxes(panda_t: TorchPanda, pts: torch.Tensor, boxes, margin: float):
-    """The boxes (centers, half extents, rotations) whose bounding sphere some sphere at pts (..., S, 3)
-    comes within `margin` of: the others add exactly 0 to the cost and its gradient."""
-    centers, halves, rots = boxes
-    gap = torch.cdist(pts.reshape(-1, 3), centers) - halves.norm(dim=-1) - panda_t.sphere_radius.repeat(
-        pts[..., 0].numel() // len(panda_t.sphere_radius)).unsqueeze(-1)
-    near = torch.nonzero(gap.amin(dim=0) < margin).flatten()
-    if len(near) < len(centers):
-        return centers[near], halves[near], rots[near]
-    return centers, halves, rots
+def _within_reach(panda_t: TorchPanda, flat: torch.Tensor, boxes, margin: float) -> torch.Tensor:
+    """(P, K) mask of the sphere centers flat (P, 3) (the model's spheres, in order, repeated) whose
+    sphere comes within `margin` of box k's bounding sphere: the other pairs add exactly 0 to the cost
+    and its gradient."""
+    centers, halves, _ = boxes
+    radius = panda_t.sphere_radius.repeat(flat.shape[0] // len(panda_t.sphere_radius))
+    return torch.cdist(flat, centers) - halves.norm(dim=-1) - radius.unsqueeze(-1) < margin
 
 
 def _box_frames(centers: torch.Tensor, rots: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -213,8 +210,7 @@ def collision_cost_and_grad(panda_t: TorchPanda, q: torch.Tensor, boxes,
     centers, halves, rots = boxes
     flat = pts.reshape(-1, 3)
     reach = panda_t.sphere_radius.repeat(flat.shape[0] // len(panda_t.sphere_radius)) + margin
-    # the spheres and boxes that can touch (by the boxes' bounding spheres): the others add exactly 0
-    maybe = torch.cdist(flat, centers) - halves.norm(dim=-1) < reach.unsqueeze(-1)
+    maybe = _within_reach(panda_t, flat, boxes, margin)
     near_box = torch.nonzero(maybe.any(dim=0)).flatten()
     near_pt = torch.nonzero(maybe.any(dim=1)).flatten()
     centers, halves, rots = centers[near_box], halves[near_box], rots[near_box]
@@ -253,8 +249,11 @@ def collision_cost(panda_t: TorchPanda, q: torch.Tensor, boxes, margin: float = 
     product (the boxes' rotations side by side), not one small product per pair; boxes that no sphere
     comes near (by the boxes' bounding spheres) are left out first, which changes nothing."""
     pts = panda_t.spheres(q)  # (B, N, S, 3)
+    centers, halves, rots = boxes
     with torch.no_grad():  # boxes whose bounding sphere no sphere comes within margin of add exactly 0
-        centers, halves, rots = _near_boxes(panda_t, pts, boxes, margin)
+        near = torch.nonzero(_within_reach(panda_t, pts.reshape(-1, 3), boxes, margin).any(dim=0)).flatten()
+    if len(near) < len(centers):
+        centers, halves, rots = centers[near], halves[near], rots[near]
     k = len(centers)
     frames, offsets = _box_frames(centers, rots)
     local = (pts @ frames - offsets).unflatten(-1, (k, 3))  # (B, N, S, K, 3): R_k^T (p - c_k)

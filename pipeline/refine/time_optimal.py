@@ -189,12 +189,12 @@ def _acceleration_bounds(coef: PathCoefficients, limit_scale: float, friction_sh
     end breaks a torque limit."""
     # the scale is a margin for motion; where rest alone needs more, motion gets that share of the room
     # rest leaves (so that a backed-off scale also slows the motion there, where the torque between
-    # gridpoints and after the smoothing reaches the limit first)
+    # gridpoints and after the smoothing reaches the limit first), and where rest alone breaks the
+    # limit, the limit itself (the arm passes there only moving)
     rest = np.abs(coef.c)
-    # (none where rest alone breaks the limit: the arm passes there only moving, against the limit itself)
     room = np.maximum(TAU_MAX - rest, 0.0)
     tau_lim = np.where(rest > limit_scale * TAU_MAX, np.minimum(rest + limit_scale * room, TAU_MAX), limit_scale * TAU_MAX)
-    if np.any(np.abs(coef.c[[0, -1]]) > TAU_MAX):
+    if np.any(rest[[0, -1]] > TAU_MAX):
         return None  # the ends are at rest; inside, motion itself may carry the arm through
     speed_sq = np.min((limit_scale * QD_MAX) ** 2 / np.maximum(coef.dq**2, 1e-300), axis=1)
     if friction_share is not None:
