@@ -4,9 +4,8 @@
         [--payloads 3 6 9] [--limit-scale 0.98]
         [--samples 64] [--repeat 1] [--out reports/time_optimal.json]
 
-Tabletop tasks are sampled with `pipeline.task_sampler.sample_tasks` (`--family` another procedural
-scene family: `sample_task(..., family=...)`, task k from the generator seeded by (seed, k), those for
-which the sampler finds a task); each task's RRTConnect path (`pipeline.plan.plan_path`, OMPL seeded
+Tasks are sampled with `pipeline.task_sampler.sample_tasks` (tabletop, or the procedural scene family
+`--family`); each task's RRTConnect path (`pipeline.plan.plan_path`, OMPL seeded
 once) is timed at every payload (`--source diffusion`: instead, at each payload, the positions of the
 trajectory `diffusion-ddim` plans there with its default network, 2 s budget) by
 
@@ -48,7 +47,7 @@ from pipeline.core.validity import Validator
 from pipeline.plan import PlannerConfig, plan_path, seed_process
 from pipeline.planners.base import endpoint_payload_failure
 from pipeline.refine.time_optimal import time_optimal_timing
-from pipeline.task_sampler import FAMILIES, sample_task, sample_tasks
+from pipeline.task_sampler import FAMILIES, sample_tasks
 from pipeline.timeparam import TimingConfig, time_path
 
 METHODS = ("uniform", "toppra", "time-optimal", "time-optimal-64")
@@ -129,12 +128,7 @@ def run(args) -> dict:
     seed_process(args.seed)
     dynamics = PayloadDynamics()
     validator = Validator(dynamics)
-    if args.family == "tabletop":
-        base = sample_tasks(args.tasks, seed=args.seed, payload_kg=0.0, prefix="to")
-    else:  # a procedural scene family: task k from its own generator seeded by (seed, k), when one is found
-        base = [t for k in range(args.tasks)
-                if (t := sample_task(f"to-{args.family}-{k}", np.random.default_rng([args.seed, k]), 0.0,
-                                     family=args.family)) is not None]
+    base = sample_tasks(args.tasks, seed=args.seed, payload_kg=0.0, prefix="to", family=args.family)
     rows = []
     planner = None
     if args.source == "diffusion":

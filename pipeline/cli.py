@@ -10,10 +10,8 @@ from pathlib import Path
 
 def _cmd_tasks(args) -> int:
     from pipeline.core.tasks import save_tasks
-    from pipeline.task_sampler import FAMILIES, sample_tasks
+    from pipeline.task_sampler import sample_tasks
 
-    if args.family not in FAMILIES:
-        raise ValueError(f"--family must be one of {list(FAMILIES)}, got {args.family!r}")
     if args.n < 1:
         raise ValueError(f"--n must be >= 1, got {args.n}")
     if args.payload < 0:
