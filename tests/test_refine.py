@@ -83,12 +83,16 @@ def test_avoidance_frees_the_blocked_straight_path(spec_tasks, refiner):
     assert isinstance(moved, Trajectory) and first_collision(task, moved.q) < 0, moved
 
 
+# a straight line between these cannot hold 9 kg at rest in its middle (the wrist at 1.8x its limit)
+REPAIR_START = np.array([-0.3269, -0.1707, -0.375, -2.6584, -0.1037, 2.4966, 0.8852])
+REPAIR_GOAL = np.array([-2.6095, -1.7628, 1.384, -1.403, 1.7936, 1.4224, -1.2976])
+
+
 def test_a_path_that_cannot_hold_the_payload_at_rest_is_repaired(validator):
     """A straight path whose middle cannot hold 9 kg at rest (the wrist at 1.8x its limit): no timing
     can make it valid, so without the repair it is dropped with that reason; with it the path's
     static torque comes under the repair's threshold and the trajectory is valid."""
-    start = np.array([-0.3269, -0.1707, -0.375, -2.6584, -0.1037, 2.4966, 0.8852])
-    goal = np.array([-2.6095, -1.7628, 1.384, -1.403, 1.7936, 1.4224, -1.2976])
+    start, goal = REPAIR_START, REPAIR_GOAL
     task = Task("repair", start, goal, 9.0, [TABLE])
     line = straight(task)
     assert np.max(np.abs(validator.dynamics.static_torque(line[0], 9.0)) / TAU_MAX) > 1.7
@@ -105,8 +109,7 @@ def test_an_avoided_path_that_cannot_hold_the_payload_is_repaired_again(validato
     """The 9 kg repair task with a box where the repaired path's wrist passes: the avoidance frees the
     path but knows no torque, so without the second repair every candidate fails on static torque;
     with it (the default) every candidate is a valid trajectory."""
-    start = np.array([-0.3269, -0.1707, -0.375, -2.6584, -0.1037, 2.4966, 0.8852])
-    goal = np.array([-2.6095, -1.7628, 1.384, -1.403, 1.7936, 1.4224, -1.2976])
+    start, goal = REPAIR_START, REPAIR_GOAL
     task = Task("repair-avoid", start, goal, 9.0, [TABLE, Box((0.239, -0.295, 0.617), (0.05, 0.05, 0.05), (0, 0, 0, 1))])
     line = straight(task)
     assert first_collision(task, line[0]) >= 0
