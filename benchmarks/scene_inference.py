@@ -4,14 +4,19 @@ scenes: held-out tasks of the shelf, cage, bin, clutter and under-table families
 
     python benchmarks/scene_inference.py [--per-family 20] [--families shelf cage bin clutter under]
         [--payloads 3 5 7] [--budget 2] [--seed 90210] [--checkpoint PATH] [--variants NAME ...]
-        [--out reports/scene_inference.json]
+        [--slower-than SECONDS] [--out reports/scene_inference.json]
 
 Tasks: `pipeline.task_sampler.sample_task(..., family=f)` from `numpy.random.default_rng(--seed)` (a seed
 other than the training data's), each at every payload. Variants (`VARIANTS`): the default planner;
 without the denoising's collision guidance (`guidance_beta = 0`); without the refiner's collision
 avoidance (`avoid_steps = 0`); without its escape moves for wedged ends (`escape_m = 0`); without
 avoidance and escape; without all three; more seeds per batch (`candidates = 16`); the avoidance with
-a longer descent (`avoid_steps = 150`); the same pipeline around random weights. The network is
+a longer descent (`avoid_steps = 150`); the avoidance evaluating every state, or every fourth, each
+step (`avoid_state_stride` 1 or 4; the default 2); the same pipeline around random weights. With
+`--slower-than S`, a first pass plans every task with the default planner and keeps the tasks on which it
+took over S seconds (and whose endpoints hold the payload): the tasks where the avoidance runs, on which
+the variants are then compared; every variant plans a task before the next task (side by side, so that
+the machine's drift in speed falls on all of them alike). The network is
 `--checkpoint` (default: `sampling.default_checkpoint`, the scene model when there is one). Prints
 success and median plan time per variant, family and payload, and writes them with the command, git
 commit and date to `--out` (atomically). Only these procedural scenes are used here, never the
@@ -41,6 +46,8 @@ VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineCon
     "no-repair-after-avoidance": {"repair_after_avoid": False},
     "seeds-16": {"candidates": 16},
     "avoid-150": {"avoid_steps": 150},
+    "stride-1": {"avoid_state_stride": 1},
+    "stride-4": {"avoid_state_stride": 4},
     "random-weights": {"random_weights": 0},
 }
 
@@ -90,7 +97,8 @@ def summary(rows: list[dict]) -> dict:
     return {"tasks": len(rows), "success": int(ok.sum()),
             "success_rate": round(float(ok.mean()), 4) if len(rows) else None,
             "plan_time_median_ms": round(float(np.median(ms)), 2) if len(rows) else None,
-            "plan_time_success_median_ms": round(float(np.median(ms[ok])), 2) if ok.any() else None}
+            "plan_time_success_median_ms": round(float(np.median(ms[ok])), 2) if ok.any() else None,
+            "duration_median_s": round(float(np.median([r["t"][-1] for r, k in zip(rows, ok) if k])), 3) if ok.any() else None}
 
 
 def _git_commit() -> str:
@@ -109,6 +117,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=90210, help="task seed (the training data's is 7)")
     ap.add_argument("--checkpoint", help="the network (default: sampling.default_checkpoint)")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
+    ap.add_argument("--slower-than", type=float, default=None, metavar="SECONDS",
+                    help="compare the variants only on the tasks the default planner takes over this long on")
     ap.add_argument("--out", default="reports/scene_inference.json")
     args = ap.parse_args(argv)
     for name in args.variants:
@@ -138,13 +148,29 @@ def main(argv=None) -> int:
               "payloads_kg": args.payloads, "budget_s": args.budget, "variants": {}}
     print(f"{'variant':26s} {'all':>12s} " + " ".join(f"{f:>10s}" for f in args.families)
           + " " + " ".join(f"{p:>8g}kg" for p in args.payloads) + "   median ms")
-    for name in args.variants:
+    if args.slower_than is not None:
         seed_process(1)
-        planner = build(VARIANTS[name], checkpoint, args.budget, 0)
+        planner = build(VARIANTS["default"], checkpoint, args.budget, 0)
         planner.prepare()
-        rows = [run_task(planner, task, validator) for task in tasks]
-        for row, task in zip(rows, tasks):
+        first = [run_task(planner, task, validator) for task in tasks]
+        tasks = [task for task, row in zip(tasks, first)
+                 if row["plan_time_s"] > args.slower_than and "at start/goal" not in row["failure"]]
+        report["slower_than_s"] = args.slower_than
+        report["tasks_kept"] = [[t.id, t.payload_kg] for t in tasks]
+        print(f"{len(tasks)} of {len(first)} tasks took the default over {args.slower_than:g} s", file=sys.stderr)
+    seed_process(1)
+    planners = {}
+    for name in args.variants:
+        planners[name] = build(VARIANTS[name], checkpoint, args.budget, 0)
+        planners[name].prepare()
+    rows_of = {name: [] for name in args.variants}
+    for task in tasks:  # side by side: every variant on a task before the next
+        for name in args.variants:
+            row = run_task(planners[name], task, validator)
             row["family"] = task.id.rsplit("-", 1)[0]
+            rows_of[name].append(row)
+    for name in args.variants:
+        rows = rows_of[name]
         entry = {"settings": VARIANTS[name], "all": summary(rows),
                  "family": {f: summary([r for r in rows if r["family"] == f]) for f in args.families},
                  "payload": {f"{p:g}": summary([r for r in rows if r["payload_kg"] == p]) for p in args.payloads},
@@ -155,11 +181,12 @@ def main(argv=None) -> int:
                 entry["failures"][reason] = entry["failures"].get(reason, 0) + 1
         report["variants"][name] = entry
         a = entry["all"]
+        rate = lambda part: "-" if part["success_rate"] is None else f"{part['success_rate']:.2f}"
         print(f"{name:26s} {a['success']:4d}/{a['tasks']:<4d}   "
-              + " ".join(f"{entry['family'][f]['success_rate']:10.2f}" for f in args.families) + " "
-              + " ".join(f"{entry['payload'][f'{p:g}']['success_rate']:10.2f}" for p in args.payloads)
-              + f"   {a['plan_time_median_ms']:.1f}", flush=True)
-        write_atomic(Path(args.out), (json.dumps(report, indent=1) + "\n").encode())  # after each variant
+              + " ".join(f"{rate(entry['family'][f]):>10s}" for f in args.families) + " "
+              + " ".join(f"{rate(entry['payload'][f'{p:g}']):>10s}" for p in args.payloads)
+              + f"   {a['plan_time_median_ms'] if a['plan_time_median_ms'] is not None else float('nan'):.1f}", flush=True)
+    write_atomic(Path(args.out), (json.dumps(report, indent=1) + "\n").encode())
     print(f"wrote {args.out}")
     return 0
 

@@ -228,6 +228,32 @@ def test_collision_avoidance_moves_colliding_paths_out_and_leaves_the_endpoints(
     assert bump.argmax() == 20 and bump[10] > 0.3 * bump[20] and np.all(np.abs(np.diff(bump, 2)) < 0.05)
 
 
+def test_avoided_paths_come_out_as_they_are_freed_and_a_caller_can_stop_the_descent(wedged_task, monkeypatch):
+    import pipeline.refine.avoid as avoid
+    from pipeline.core.validity import first_collision
+    from pipeline.refine import rederived
+
+    task = wedged_task
+    planner = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=0))
+    cfg, panda = planner.refiner.config, planner.refiner.sphere_model
+    raw = planner._denoise(task, 16)
+    q = rederived(task, project_profile(raw[..., :7], raw[..., 7:14], raw[..., 14:21], task.start,
+                                        task.goal, cfg.profile_scales)[0], cfg.profile_scales)[0]
+    steps = []
+    real = avoid.collision_cost_and_grad
+    monkeypatch.setattr(avoid, "collision_cost_and_grad", lambda *a, **k: steps.append(1) or real(*a, **k))
+    groups = list(avoid.avoided_paths(task, q, cfg, panda))
+    full_descent = len(steps)
+    rows = np.concatenate([r for r, _ in groups])
+    assert sorted(rows) == list(range(len(q)))  # every path given out once
+    free = [[first_collision(task, path) < 0 for path in profiles[0]] for _, profiles in groups]
+    assert len(groups) > 1 and all(all(f) for f in free[:-1]) and any(free[0])  # the free ones first
+    del steps[:]
+    first_rows, first_profiles = next(avoid.avoided_paths(task, q, cfg, panda))
+    assert len(steps) < full_descent  # taken the first free path, the descent stops there
+    assert np.array_equal(first_rows, groups[0][0]) and np.array_equal(first_profiles[0], groups[0][1][0])
+
+
 def test_batches_solve_the_wedged_start_only_with_collision_avoidance(wedged_task):
     """Without the avoidance (and the escape moves) the planner's 66 candidates all collide (measured: 0 valid of 2,400 batch
     samples at seed 5); with it the task is solved at each seed tried (4 of 4, within 5-14 candidates),

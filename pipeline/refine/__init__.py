@@ -7,7 +7,7 @@ acceptance of a candidate (SPEC 6 valid and executable at 1 kHz, slowed down whe
         ...  # a Trajectory, or the reason (str) the candidate was dropped; then Refiner.accept(task, candidate)
 """
 
-from pipeline.refine.avoid import avoid_collisions, covariant_metric
+from pipeline.refine.avoid import avoid_collisions, avoided_paths, covariant_metric
 from pipeline.refine.config import TIMINGS, RefineConfig
 from pipeline.refine.executable import executable_candidate, slowdown_factor
 from pipeline.refine.limits import constrained_profiles, rederived, within_position_limits
@@ -17,7 +17,7 @@ from pipeline.refine.timing import STATIC_TORQUE_FAILURE, TIME_OPTIMAL_FAILURE, 
 
 __all__ = [
     "COLLISION_FAILURE", "REPAIR_LIMIT_SCALE", "STATIC_TORQUE_FAILURE", "TIME_OPTIMAL_FAILURE", "TIMINGS",
-    "RefineConfig", "Refiner", "avoid_collisions", "constrained_profiles", "covariant_metric", "executable_candidate",
+    "RefineConfig", "Refiner", "avoid_collisions", "avoided_paths", "constrained_profiles", "covariant_metric", "executable_candidate",
     "optimal_timing", "rederived", "repair_static_torque", "repaired_profiles", "slowdown_factor", "uniform_timing",
     "within_position_limits",
 ]

@@ -38,6 +38,9 @@ class RefineConfig:
     # the paths' squared second differences, so a step bends the whole path, not single states) until its
     # re-derived path is free (checked exactly) or the steps run out
     avoid_step_rad: float = 0.03  # largest joint change of any state per avoidance step
+    avoid_state_stride: int = 2  # each avoidance step evaluates every this-many-th interior state, in turn
+    # (half the sphere-model cost a step; the covariant metric spreads the gradient over the path):
+    # reports/avoidance_schedule.json compares 1, 2 and 4 on the procedural tasks where the avoidance runs
     avoid_check_every: int = 10  # re-derivation and exact collision check of the paths still moving, every this many steps
     avoid_margin_m: float = 0.02  # clearance the avoidance's sphere-model penetration cost asks for
     repair_after_avoid: bool = True  # the avoided paths that cannot hold the payload at rest inside (the
@@ -87,8 +90,9 @@ class RefineConfig:
         if self.escape_m < 0 or not 0 < self.escape_fraction < 0.5:
             raise ValueError(f"escape_m must be >= 0 and escape_fraction in (0, 0.5), got {self.escape_m}, "
                              f"{self.escape_fraction}")
-        if self.avoid_check_every < 1:
-            raise ValueError(f"avoid_check_every must be >= 1, got {self.avoid_check_every}")
+        if self.avoid_check_every < 1 or self.avoid_state_stride < 1:
+            raise ValueError(f"avoid_check_every and avoid_state_stride must be >= 1, got {self.avoid_check_every}, "
+                             f"{self.avoid_state_stride}")
         if not self.execution_margin >= 1.0:
             raise ValueError(f"execution_margin must be >= 1, got {self.execution_margin}")
         if not 0 < self.limit_scale <= 1:

@@ -34,7 +34,7 @@ from pipeline.core.scene import densify
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator, first_collision
 from pipeline.planners.base import Trajectory
-from pipeline.refine.avoid import avoid_collisions
+from pipeline.refine.avoid import avoided_paths
 from pipeline.refine.config import RefineConfig
 from pipeline.refine.escape import escape_paths, retreats
 from pipeline.refine.executable import executable_candidate
@@ -163,7 +163,8 @@ class Refiner:
     def _avoiding(self, task: Task, q, dq, ddq, durations, deadline: float) -> Iterator[Trajectory | str]:
         """The candidates whose path is free first, then, only when none of them was taken, the
         colliding ones re-anchored on retreats of wedged ends (`escape.escape_paths`, those now free),
-        then the colliding ones, originals and re-anchored, moved out of collision (`avoid.avoid_collisions`)."""
+        then the colliding ones, originals and re-anchored, moved out of collision (`avoid.avoided_paths`),
+        each as soon as the descent frees it."""
         colliding = []
         for i in range(len(q)):
             if first_collision(task, q[i]) >= 0:
@@ -184,11 +185,11 @@ class Refiner:
                     yield self._timed(task, escaped[0][j], escaped[1][j], escaped[2][j], durations[i])
             paths = np.concatenate([paths, escaped[0][still]])
             sources += [colliding[j] for j in still]
-        moved = avoid_collisions(task, paths, self.config, self.sphere_model, deadline)
-        if self.config.repair_after_avoid and self.config.repair_steps:
-            moved = self._repaired_if_free(task, moved)
-        for j, i in enumerate(sources):
-            yield self._timed(task, moved[0][j], moved[1][j], moved[2][j], durations[i])
+        for rows, moved in avoided_paths(task, paths, self.config, self.sphere_model, deadline):
+            if self.config.repair_after_avoid and self.config.repair_steps:
+                moved = self._repaired_if_free(task, moved)
+            for j, row in enumerate(rows):
+                yield self._timed(task, moved[0][j], moved[1][j], moved[2][j], durations[sources[row]])
 
     def _repaired_if_free(self, task: Task, profiles):
         """The profiles with the paths that the static-torque repair changes replaced by their repair,
