@@ -39,8 +39,9 @@ class RefineConfig:
     # re-derived path is free (checked exactly) or the steps run out
     avoid_step_rad: float = 0.03  # largest joint change of any state per avoidance step
     avoid_state_stride: int = 2  # each avoidance step evaluates every this-many-th interior state, in turn
-    # (half the sphere-model cost a step; the covariant metric spreads the gradient over the path):
-    # reports/avoidance_schedule.json compares 1, 2 and 4 on the procedural tasks where the avoidance runs
+    # (half the sphere-model cost a step; the covariant metric spreads the gradient over the path). On the
+    # 71 of 180 held-out procedural tasks (3 / 5 / 7 kg) the planner takes over 0.3 s on, side by side:
+    # stride 1 solved 61 (median plan time 661 ms), 2 60 (554 ms), 4 57 (473 ms); reports/avoidance_schedule.json
     avoid_check_every: int = 10  # re-derivation and exact collision check of the paths still moving, every this many steps
     avoid_margin_m: float = 0.02  # clearance the avoidance's sphere-model penetration cost asks for
     repair_after_avoid: bool = True  # the avoided paths that cannot hold the payload at rest inside (the
