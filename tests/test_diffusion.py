@@ -217,7 +217,7 @@ def test_collision_avoidance_moves_colliding_paths_out_and_leaves_the_endpoints(
     moved, dq, ddq = avoid_collisions(task, q, cfg, panda)
     assert np.allclose(moved[:, 0], task.start) and np.allclose(moved[:, -1], task.goal)
     assert np.allclose(dq[:, [0, -1]], 0) and np.allclose(ddq[:, [0, -1]], 0)
-    assert np.all(moved >= Q_MIN - 1e-3) and np.all(moved <= Q_MAX + 1e-3)
+    assert np.all(moved >= Q_MIN) and np.all(moved <= Q_MAX)
     free = sum(first_collision(task, path) < 0 for path in moved)
     assert free > 0, free  # of 32 paths that all collided
     one_step = avoid_collisions(task, q, cfg, panda, deadline=0.0)[0]  # a passed deadline: one step, then stop

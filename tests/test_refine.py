@@ -340,3 +340,17 @@ def test_escape_moves_retreat_the_hand_and_reanchor_paths_on_the_retreats():
     n_a = int(round(cfg.escape_fraction * len(line[0])))
     assert np.abs(q[0, n_a] - ends[0]).max() < 0.1
     assert first_collision(task, line[0]) >= 0 and first_collision(task, q[0]) < 0
+
+
+def test_the_refinement_clamps_inside_the_joint_limits_also_in_float32():
+    """The avoidance clamps in float32, whose nearest values to the limits lie up to 6e-8 rad outside
+    them; its limits, and the others' clamps, stay inside (SPEC 6.3 and the 1 kHz stream of SPEC 8)."""
+    import torch
+
+    from pipeline.core.robot import Q_MAX, Q_MIN
+    from pipeline.refine.limits import Q_HI, Q_LO
+
+    assert np.any(torch.tensor(Q_MAX, dtype=torch.float32).double().numpy() > Q_MAX)  # the rounding is real
+    lo32 = torch.tensor(Q_LO, dtype=torch.float32).double().numpy()
+    hi32 = torch.tensor(Q_HI, dtype=torch.float32).double().numpy()
+    assert np.all(lo32 > Q_MIN) and np.all(hi32 < Q_MAX) and np.all(hi32 - lo32 > 0.05)

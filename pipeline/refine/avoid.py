@@ -10,12 +10,11 @@ from collections.abc import Iterator
 import numpy as np
 import torch
 
-from pipeline.core.robot import Q_MAX, Q_MIN
 from pipeline.core.spheres import TorchPanda, boxes_tensor, collision_cost_and_grad
 from pipeline.core.tasks import Task
 from pipeline.core.validity import first_collision
 from pipeline.refine.config import RefineConfig
-from pipeline.refine.limits import rederived
+from pipeline.refine.limits import Q_HI, Q_LO, rederived
 
 
 @functools.lru_cache(maxsize=4)
@@ -48,7 +47,7 @@ def avoided_paths(task: Task, q: np.ndarray, config: RefineConfig, panda: TorchP
     order they come free, then the rows still colliding when the steps or the time run out: a caller
     that takes the first free path stops the descent there. Covariant gradient steps on the sphere model
     (`panda`)'s penetration of the boxes within `avoid_margin_m`, each scaled so that no joint of any
-    state moves more than `avoid_step_rad`, endpoints fixed, positions clamped to the joint limits; each
+    state moves more than `avoid_step_rad`, endpoints fixed, positions clamped to the joint limits (`limits.Q_LO`, `Q_HI`); each
     step evaluates every `avoid_state_stride`-th interior state, in turn (the covariant metric spreads
     their gradient over the path). Every `avoid_check_every` steps, and as soon as a path's evaluated
     states are clear on the spheres, the paths are re-derived (which moves positions slightly) and those
@@ -61,7 +60,7 @@ def avoided_paths(task: Task, q: np.ndarray, config: RefineConfig, panda: TorchP
         return
     boxes = boxes_tensor(list(task.obstacles))
     smooth = covariant_metric(q.shape[1])
-    lo, hi = torch.tensor(Q_MIN, dtype=torch.float32), torch.tensor(Q_MAX, dtype=torch.float32)
+    lo, hi = torch.tensor(Q_LO, dtype=torch.float32), torch.tensor(Q_HI, dtype=torch.float32)
     stride = config.avoid_state_stride
     active = np.arange(len(q))
     clear_for = np.zeros(len(q), dtype=int)  # consecutive steps each path's evaluated states were clear

@@ -18,7 +18,7 @@ from pipeline.core.robot import Q_MAX, Q_MIN, Panda, load_panda
 from pipeline.core.tasks import Task
 from pipeline.core.validity import first_collision
 from pipeline.refine.config import RefineConfig
-from pipeline.refine.limits import constrained_profiles
+from pipeline.refine.limits import Q_HI, Q_LO, constrained_profiles
 
 RETREAT_SEGMENT_STATES = 8  # states of the straight joint-space move to a retreat checked for collisions
 
@@ -47,7 +47,7 @@ def _reach(panda: Panda, data, q0: np.ndarray, target: pin.SE3, iters: int = 40,
         if np.linalg.norm(err) < tol:
             return q if np.all(q >= Q_MIN) and np.all(q <= Q_MAX) else None
         jac = -pin.Jlog6(i_m_d.inverse()) @ pin.computeFrameJacobian(panda.model, data, q, fid, pin.LOCAL)
-        q = np.clip(q - jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), err), Q_MIN, Q_MAX)
+        q = np.clip(q - jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), err), Q_LO, Q_HI)
     return None
 
 

@@ -11,6 +11,12 @@ from pipeline.core.robot import Q_MAX, Q_MIN
 from pipeline.core.tasks import Task
 from pipeline.refine.config import RefineConfig
 
+POSITION_INSET_RAD = 1e-6  # where the refinement clamps a state to a joint limit, it keeps it this far
+# inside: a state exactly at a limit passes SPEC 6.3, but the 1 kHz stream interpolated through it (SPEC 8)
+# can round past it, and the float32 limits of the avoidance lie up to 6e-8 rad outside the float64 ones
+Q_LO = Q_MIN + POSITION_INSET_RAD
+Q_HI = Q_MAX - POSITION_INSET_RAD
+
 
 def rederived(task: Task, q: np.ndarray, scales: tuple[float, float, float]):
     """Velocities and accelerations of the paths q (B, N, 7) by central differences, projected
@@ -20,14 +26,14 @@ def rederived(task: Task, q: np.ndarray, scales: tuple[float, float, float]):
 
 
 def within_position_limits(task: Task, q, dq, ddq, passes: int, scales: tuple[float, float, float]):
-    """The profiles (B, N, 7 each) with every path that leaves the joint range clipped to it and
-    re-derived, at most `passes` times (a re-derivation can push a clipped path out again)."""
+    """The profiles (B, N, 7 each) with every path that leaves the joint range clipped into it (by
+    POSITION_INSET_RAD) and re-derived, at most `passes` times (a re-derivation can push a clipped path out again)."""
     for _ in range(passes):
         out = np.flatnonzero(((q < Q_MIN) | (q > Q_MAX)).any(axis=(1, 2)))
         if len(out) == 0:
             break
         q, dq, ddq = q.copy(), dq.copy(), ddq.copy()
-        q[out], dq[out], ddq[out] = rederived(task, np.clip(q[out], Q_MIN, Q_MAX), scales)
+        q[out], dq[out], ddq[out] = rederived(task, np.clip(q[out], Q_LO, Q_HI), scales)
     return q, dq, ddq
 
 

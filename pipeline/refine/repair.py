@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.core.dynamics import PayloadDynamics
-from pipeline.core.robot import Q_MAX, Q_MIN, TAU_MAX
+from pipeline.core.robot import TAU_MAX
 from pipeline.core.tasks import Task
 from pipeline.refine.config import RefineConfig
-from pipeline.refine.limits import rederived
+from pipeline.refine.limits import Q_HI, Q_LO, rederived
 
 REPAIR_LIMIT_SCALE = 0.985  # the repair works on the excess above this fraction of the limits
 # (0.97 with the earlier fixed-step repair)
@@ -50,7 +50,7 @@ def repair_static_torque(q: np.ndarray, task: Task, tau: np.ndarray, dynamics: P
         w_grad = metric * grad
         dq = config.repair_overshoot * 2.0 * f * w_grad / np.maximum(np.sum(grad * w_grad, axis=1, keepdims=True), 1e-300)
         dq *= np.minimum(1.0, config.repair_step_rad / np.maximum(np.abs(dq).max(axis=1, keepdims=True), 1e-300))
-        flat[rows] = np.clip(flat[rows] - dq, Q_MIN, Q_MAX)
+        flat[rows] = np.clip(flat[rows] - dq, Q_LO, Q_HI)
         if step + 1 < config.repair_steps:  # only the states that moved change their torque
             tau[rows] = dynamics.static_torque(flat[rows], m)
     return q
