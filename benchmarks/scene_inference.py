@@ -13,8 +13,8 @@ avoidance (`avoid_steps = 0`); without its escape moves for wedged ends (`escape
 avoidance and escape; without all three; more seeds per batch (`candidates = 16`); the avoidance with
 a longer descent (`avoid_steps = 150`); the avoidance evaluating every state, or every fourth, each
 step (`avoid_state_stride` 1 or 4; the default 2); shortcuts at acceptance whose segments need only
-hold the payload within the whole limit (`shortcut_torque_scale = 1`), densified more coarsely
-(`shortcut_spacing_rad = 0.25`), or none (`shortcut = False`); the same pipeline around random weights. With
+hold the payload within the whole limit (`shortcut_torque_scale = 1`), densified to 0.1, 0.25 or 0.4 rad (`shortcut_spacing_rad`; the
+default 0.25), or none (`shortcut = False`); the same pipeline around random weights. With
 `--slower-than S`, a first pass plans every task with the default planner and keeps the tasks on which it
 took over S seconds (and whose endpoints hold the payload): the tasks where the avoidance runs, on which
 the variants are then compared; every variant plans a task before the next task (side by side, so that
@@ -51,7 +51,10 @@ VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineCon
     "stride-1": {"avoid_state_stride": 1},
     "stride-4": {"avoid_state_stride": 4},
     "shortcut-torque-1": {"shortcut_torque_scale": 1.0},
+    "shortcut-spacing-0.1": {"shortcut_spacing_rad": 0.1},
     "shortcut-spacing-0.25": {"shortcut_spacing_rad": 0.25},
+    "shortcut-spacing-0.4": {"shortcut_spacing_rad": 0.4},
+    "shortcut-spacing-0.25-torque-1": {"shortcut_spacing_rad": 0.25, "shortcut_torque_scale": 1.0},
     "no-shortcut": {"shortcut": False},
     "random-weights": {"random_weights": 0},
 }

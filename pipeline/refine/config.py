@@ -66,8 +66,11 @@ class RefineConfig:
     shortcut_margin_m: float = 0.01  # shortcut segments keep this from the boxes (at least the clearance;
     # less near an endpoint), so that the spline through them keeps the clearance
     shortcut_torque_scale: float = 0.95  # and hold the payload at rest within this share of tau_max
-    shortcut_spacing_rad: float = 0.1  # the shortcut polyline densified to this (max-norm) before the
-    # timing fits its spline through it: a spline through the corners alone swings wide of the segments
+    shortcut_spacing_rad: float = 0.25  # the shortcut polyline densified to this (max-norm) before the
+    # timing fits its spline through it: a spline through the corners alone swings wide of the segments,
+    # one through a dense polyline turns its corners tightly and the timing slows to a crawl there. On the
+    # 61 of 180 held-out procedural tasks the planner takes over 0.3 s on, side by side (same 49 solved):
+    # median duration 3.27 s at 0.1, 2.65 s at 0.25, 2.39 s at 0.4 (one fewer solved); reports/shortcut.json
     # -- acceptance (`executable.py`, `Refiner.accept`)
     require_executable: bool = True  # accept a SPEC 6 valid candidate only when it is also executable at
     # 1 kHz (SPEC 8, `core.execution.check_executable`); else slow it down uniformly and check again
