@@ -18,7 +18,10 @@ default 0.25), or none (`shortcut = False`); the same pipeline around random wei
 `--slower-than S`, a first pass plans every task with the default planner and keeps the tasks on which it
 took over S seconds (and whose endpoints hold the payload): the tasks where the avoidance runs, on which
 the variants are then compared; every variant plans a task before the next task (side by side, so that
-the machine's drift in speed falls on all of them alike). The network is
+the machine's drift in speed falls on all of them alike), each with the validator's memos emptied
+first (`cold_memos`), as if it planned alone. Also: avoidance steps of 0.05 rad (`avoid_step_rad`;
+default 0.03), exact checks every 5 steps (`avoid_check_every`; default 10), and batches of 4
+candidates (`candidates`; default 8). The network is
 `--checkpoint` (default: `sampling.default_checkpoint`, the scene model when there is one). Prints
 success and median plan time per variant, family and payload, and writes them with the command, git
 commit and date to `--out` (atomically). Only these procedural scenes are used here, never the
@@ -56,8 +59,22 @@ VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineCon
     "shortcut-spacing-0.4": {"shortcut_spacing_rad": 0.4},
     "shortcut-spacing-0.25-torque-1": {"shortcut_spacing_rad": 0.25, "shortcut_torque_scale": 1.0},
     "no-shortcut": {"shortcut": False},
+    "avoid-step-0.05": {"avoid_step_rad": 0.05},
+    "avoid-check-5": {"avoid_check_every": 5},
+    "seeds-4": {"candidates": 4},
     "random-weights": {"random_weights": 0},
 }
+
+
+def cold_memos() -> None:
+    """Forget the validator's and the execution check's remembered verdicts: variants that share their
+    samples would otherwise find the verdicts of the variant planned before them, and plan faster than
+    they would alone."""
+    from pipeline.core import execution, validity
+
+    validity._MEMO.clear()
+    validity._COLLISION_MEMO.clear()
+    execution._MEMO.clear()
 
 
 def held_out_tasks(families, per_family: int, seed: int) -> list:
@@ -174,6 +191,7 @@ def main(argv=None) -> int:
     rows_of = {name: [] for name in args.variants}
     for task in tasks:  # side by side: every variant on a task before the next
         for name in args.variants:
+            cold_memos()
             row = run_task(planners[name], task, validator)
             row["family"] = task.id.rsplit("-", 1)[0]
             rows_of[name].append(row)
