@@ -12,16 +12,16 @@ without the denoising's collision guidance (`guidance_beta = 0`); without the re
 avoidance (`avoid_steps = 0`); without its escape moves for wedged ends (`escape_m = 0`); without
 avoidance and escape; without all three; more seeds per batch (`candidates = 16`); the avoidance with
 a longer descent (`avoid_steps = 150`); the avoidance evaluating every state, or every fourth, each
-step (`avoid_state_stride` 1 or 4; the default 2); shortcuts at acceptance whose segments need only
-hold the payload within the whole limit (`shortcut_torque_scale = 1`), densified to 0.1, 0.25 or 0.4 rad (`shortcut_spacing_rad`; the
-default 0.25), or none (`shortcut = False`); the same pipeline around random weights. With
-`--slower-than S`, a first pass plans every task with the default planner and keeps the tasks on which it
-took over S seconds (and whose endpoints hold the payload): the tasks where the avoidance runs, on which
-the variants are then compared; every variant plans a task before the next task (side by side, so that
-the machine's drift in speed falls on all of them alike), each with the validator's memos emptied
-first (`cold_memos`), as if it planned alone. Also: avoidance steps of 0.05 rad (`avoid_step_rad`;
-default 0.03), exact checks every 5 steps (`avoid_check_every`; default 10), and batches of 4
-candidates (`candidates`; default 8). The network is
+step (`avoid_state_stride` 1 or 4; the default 2); avoidance steps of 0.05 rad (`avoid_step_rad`;
+default 0.03); exact checks every 5 steps (`avoid_check_every`; default 10); batches of 4 candidates
+(`candidates`; default 8); shortcuts at acceptance whose segments need only hold the payload within
+the whole limit (`shortcut_torque_scale = 1`), densified to 0.1, 0.25 or 0.4 rad
+(`shortcut_spacing_rad`; the default 0.25), or none (`shortcut = False`); the same pipeline around
+random weights. With `--slower-than S`, a first pass plans every task with the default planner and
+keeps the tasks on which it took over S seconds (and whose endpoints hold the payload): the tasks
+where the avoidance runs, on which the variants are then compared; every variant plans a task before
+the next task (side by side, so that the machine's drift in speed falls on all of them alike), each
+with the validator's memos emptied first (`cold_memos`), as if it planned alone. The network is
 `--checkpoint` (default: `sampling.default_checkpoint`, the scene model when there is one). Prints
 success and median plan time per variant, family and payload, and writes them with the command, git
 commit and date to `--out` (atomically). Only these procedural scenes are used here, never the

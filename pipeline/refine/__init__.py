@@ -17,7 +17,8 @@ from pipeline.refine.timing import STATIC_TORQUE_FAILURE, TIME_OPTIMAL_FAILURE, 
 
 __all__ = [
     "COLLISION_FAILURE", "REPAIR_LIMIT_SCALE", "STATIC_TORQUE_FAILURE", "TIME_OPTIMAL_FAILURE", "TIMINGS",
-    "RefineConfig", "Refiner", "avoid_collisions", "avoided_paths", "constrained_profiles", "covariant_metric", "executable_candidate",
+    "RefineConfig", "Refiner", "avoid_collisions", "avoided_paths", "constrained_profiles", "covariant_metric",
+    "executable_candidate",
     "optimal_timing", "rederived", "repair_static_torque", "repaired_profiles", "slowdown_factor", "uniform_timing",
     "within_position_limits",
 ]

@@ -47,12 +47,13 @@ def avoided_paths(task: Task, q: np.ndarray, config: RefineConfig, panda: TorchP
     order they come free, then the rows still colliding when the steps or the time run out: a caller
     that takes the first free path stops the descent there. Covariant gradient steps on the sphere model
     (`panda`)'s penetration of the boxes within `avoid_margin_m`, each scaled so that no joint of any
-    state moves more than `avoid_step_rad`, endpoints fixed, positions clamped to the joint limits (`limits.Q_LO`, `Q_HI`); each
-    step evaluates every `avoid_state_stride`-th interior state, in turn (the covariant metric spreads
-    their gradient over the path). Every `avoid_check_every` steps, and as soon as a path's evaluated
-    states are clear on the spheres, the paths are re-derived (which moves positions slightly) and those
-    whose re-derived path is free (SPEC 6.7, exact) stop moving and are given out. Stops early at `deadline`
-    (time.perf_counter); with no steps, the paths re-derived as they are, in one group."""
+    state moves more than `avoid_step_rad`, endpoints fixed, positions clamped inside the joint limits
+    (`limits.Q_LO`, `Q_HI`); each step evaluates every `avoid_state_stride`-th interior state, in turn
+    (the covariant metric spreads their gradient over the path). Every `avoid_check_every` steps, and as
+    soon as a path's evaluated states are clear on the spheres, the paths are re-derived (which moves
+    positions slightly) and those whose re-derived path is free (SPEC 6.7, exact) stop moving and are
+    given out. Stops early at `deadline` (time.perf_counter); with no steps, the paths re-derived as
+    they are, in one group."""
     q = np.array(q, dtype=float)
     scales = config.profile_scales
     if config.avoid_steps == 0:
