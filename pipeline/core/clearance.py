@@ -193,6 +193,21 @@ def min_clearance(obstacles: list[Box], q: np.ndarray, model: ClearanceModel | N
     return float(walk.run(np.array([np.inf]), per_box=False)[0])
 
 
+def endpoint_clearances(obstacles, start, goal, cap_m: float) -> np.ndarray:
+    """`box_clearances` of a task's two endpoints, remembered for the last 64 (boxes, endpoints, cap):
+    every candidate of a plan asks the same, and in a scene of many boxes each costs tens of ms.
+    Read-only."""
+    ends = np.vstack([np.asarray(start, dtype=float), np.asarray(goal, dtype=float)])
+    return _endpoint_clearances(tuple(obstacles), ends.tobytes(), float(cap_m))
+
+
+@functools.lru_cache(maxsize=64)
+def _endpoint_clearances(obstacles: tuple[Box, ...], ends: bytes, cap_m: float) -> np.ndarray:
+    out = box_clearances(list(obstacles), np.frombuffer(ends, dtype=float).reshape(2, 7), cap_m)
+    out.setflags(write=False)
+    return out
+
+
 def box_clearances(obstacles: list[Box], qs: np.ndarray, cap_m: float = np.inf,
                    model: ClearanceModel | None = None) -> np.ndarray:
     """(K,) smallest distance from the robot to each box over the configurations qs (M, 7) (not
@@ -233,8 +248,13 @@ class ClearanceFloor:
         if not clearance_m >= 0:
             raise ValueError(f"clearance must be >= 0 m, got {clearance_m}")
         obstacles = tuple(obstacles)
-        ends = np.vstack([np.asarray(start, dtype=float), np.asarray(goal, dtype=float)])
-        floors = box_clearances(list(obstacles), ends, clearance_m, model) if clearance_m > 0 else np.zeros(len(obstacles))
+        if clearance_m <= 0:
+            floors = np.zeros(len(obstacles))
+        elif model is None:
+            floors = endpoint_clearances(obstacles, start, goal, clearance_m)
+        else:
+            ends = np.vstack([np.asarray(start, dtype=float), np.asarray(goal, dtype=float)])
+            floors = box_clearances(list(obstacles), ends, clearance_m, model)
         return cls(obstacles, float(clearance_m), np.maximum(floors, 0.0))
 
     @classmethod
@@ -272,7 +292,7 @@ def planning_inflation(obstacles, start, goal, margin_m: float) -> np.ndarray:
     if not obstacles or margin_m <= 0:
         return np.zeros(len(obstacles))
     reach = np.sqrt(3.0) * margin_m
-    dist = box_clearances(list(obstacles), np.vstack([start, goal]), cap_m=reach)
+    dist = endpoint_clearances(obstacles, start, goal, reach)
     return np.where(dist >= reach, margin_m, np.maximum(0.0, 0.99 * dist / np.sqrt(3.0)))
 
 

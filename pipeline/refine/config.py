@@ -40,8 +40,8 @@ class RefineConfig:
     avoid_step_rad: float = 0.03  # largest joint change of any state per avoidance step
     avoid_state_stride: int = 2  # each avoidance step evaluates every this-many-th interior state, in turn
     # (half the sphere-model cost a step; the covariant metric spreads the gradient over the path). On the
-    # 71 of 180 held-out procedural tasks (3 / 5 / 7 kg) the planner takes over 0.3 s on, side by side:
-    # stride 1 solved 61 (median plan time 661 ms), 2 60 (554 ms), 4 57 (473 ms); reports/avoidance_schedule.json
+    # 68 of 180 held-out procedural tasks (3 / 5 / 7 kg) the planner takes over 0.3 s on, side by side:
+    # stride 1 solved 56 (median plan time 600 ms), 2 59 (461 ms), 4 56 (433 ms); reports/hard_scene_variants.json
     avoid_check_every: int = 10  # re-derivation and exact collision check of the paths still moving, every this many steps
     avoid_margin_m: float = 0.02  # clearance the avoidance's sphere-model penetration cost asks for
     repair_after_avoid: bool = True  # the avoided paths that cannot hold the payload at rest inside (the
@@ -69,8 +69,7 @@ class RefineConfig:
     shortcut_spacing_rad: float = 0.25  # the shortcut polyline densified to this (max-norm) before the
     # timing fits its spline through it: a spline through the corners alone swings wide of the segments,
     # one through a dense polyline turns its corners tightly and the timing slows to a crawl there. On the
-    # 61 of 180 held-out procedural tasks the planner takes over 0.3 s on, side by side (same 49 solved):
-    # median duration 3.27 s at 0.1, 2.65 s at 0.25, 2.39 s at 0.4 (one fewer solved); reports/shortcut.json
+    # same 68 tasks: 0.1 rad solved 58, median duration 3.15 s; 0.25 59, 2.57 s; 0.4 57, 2.59 s
     # -- acceptance (`executable.py`, `Refiner.accept`)
     require_executable: bool = True  # accept a SPEC 6 valid candidate only when it is also executable at
     # 1 kHz (SPEC 8, `core.execution.check_executable`); else slow it down uniformly and check again
