@@ -67,11 +67,12 @@ VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineCon
 
 
 def cold_memos() -> None:
-    """Forget the validator's and the execution check's remembered verdicts: variants that share their
-    samples would otherwise find the verdicts of the variant planned before them, and plan faster than
-    they would alone."""
-    from pipeline.core import execution, validity
+    """Forget the validator's and the execution check's remembered verdicts and the endpoints'
+    clearances: variants that share their samples would otherwise find those of the variant planned
+    before them, and plan faster than they would alone."""
+    from pipeline.core import clearance, execution, validity
 
+    clearance._endpoint_clearances.cache_clear()
     validity._MEMO.clear()
     validity._COLLISION_MEMO.clear()
     execution._MEMO.clear()
