@@ -157,7 +157,7 @@ evaluate_500:
   cache: data/eval-cache/500
   resume: true
   models: models
-  training_data: data/train-12k
+  training_data: ""    # no label-support column: the stage then needs no training data
   seed: 2025
   n_tasks: 500
   payloads: [3.0, 6.0, 9.0]

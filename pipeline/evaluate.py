@@ -391,6 +391,8 @@ def training_label_support(p: EvalParams) -> dict:
     """Fraction of training trajectories whose label supports each sweep payload (label >= p)."""
     import pyarrow.parquet as pq
 
+    if not p.training_data:  # a section without training data (its sweep's support is not reported)
+        return {}
     d = Path(p.training_data)
     if not (d / "manifest.json").exists():
         return {}

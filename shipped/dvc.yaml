@@ -255,7 +255,24 @@ stages:
   evaluate_500:
     wdir: ..
     cmd: supernominal evaluate --params params.yaml --section evaluate_500
-    deps: *evaluate_deps
+    deps:  # as evaluate_full's, without the training data (its section reports no label support)
+      - models
+      - pipeline/cli.py
+      - pipeline/params.py
+      - pipeline/evaluate.py
+      - pipeline/mbm.py
+      - pipeline/metrics.py
+      - pipeline/report.py
+      - pipeline/record.py
+      - pipeline/shards.py
+      - pipeline/plan.py
+      - pipeline/timeparam.py
+      - pipeline/task_sampler.py
+      - pipeline/data
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/diffusion
+      - pipeline/core
     params:
       - evaluate_500
     outs:
