@@ -202,17 +202,26 @@ def wedged_task():
     return next(t for t in load_tasks(EVAL_TASKS) if t.id == "e2025-00022").with_payload(3.0)
 
 
+def _sampled_paths(task, k: int):
+    """k of the shipped network's samples for the task, projected and re-derived as the refiner's
+    avoidance receives them, with the planner's refinement settings and sphere model."""
+    from pipeline.refine import rederived
+
+    planner = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=0))
+    cfg, panda = planner.refiner.config, planner.refiner.sphere_model
+    raw = planner._denoise(task, k)
+    q = rederived(task, project_profile(raw[..., :7], raw[..., 7:14], raw[..., 14:21], task.start,
+                                        task.goal, cfg.profile_scales)[0], cfg.profile_scales)[0]
+    return q, cfg, panda
+
+
 def test_collision_avoidance_moves_colliding_paths_out_and_leaves_the_endpoints(wedged_task):
     from pipeline.core.robot import Q_MAX, Q_MIN
     from pipeline.core.validity import first_collision
-    from pipeline.refine import avoid_collisions, covariant_metric, rederived
+    from pipeline.refine import avoid_collisions, covariant_metric
 
     task = wedged_task
-    planner = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=0))
-    cfg, panda = planner.refiner.config, planner.refiner.sphere_model
-    raw = planner._denoise(task, 32)
-    q = rederived(task, project_profile(raw[..., :7], raw[..., 7:14], raw[..., 14:21], task.start,
-                                        task.goal, cfg.profile_scales)[0], cfg.profile_scales)[0]
+    q, cfg, panda = _sampled_paths(task, 32)
     assert all(first_collision(task, path) >= 0 for path in q)
     moved, dq, ddq = avoid_collisions(task, q, cfg, panda)
     assert np.allclose(moved[:, 0], task.start) and np.allclose(moved[:, -1], task.goal)
@@ -231,14 +240,9 @@ def test_collision_avoidance_moves_colliding_paths_out_and_leaves_the_endpoints(
 def test_avoided_paths_come_out_as_they_are_freed_and_a_caller_can_stop_the_descent(wedged_task, monkeypatch):
     import pipeline.refine.avoid as avoid
     from pipeline.core.validity import first_collision
-    from pipeline.refine import rederived
 
     task = wedged_task
-    planner = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=0))
-    cfg, panda = planner.refiner.config, planner.refiner.sphere_model
-    raw = planner._denoise(task, 16)
-    q = rederived(task, project_profile(raw[..., :7], raw[..., 7:14], raw[..., 14:21], task.start,
-                                        task.goal, cfg.profile_scales)[0], cfg.profile_scales)[0]
+    q, cfg, panda = _sampled_paths(task, 16)
     steps = []
     real = avoid.collision_cost_and_grad
     monkeypatch.setattr(avoid, "collision_cost_and_grad", lambda *a, **k: steps.append(1) or real(*a, **k))
