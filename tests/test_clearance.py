@@ -13,7 +13,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from pipeline.core.clearance import ClearanceFloor, box_clearances, inflated_obstacles, keeps_clearance
+from pipeline.core.clearance import (ClearanceFloor, box_clearances, endpoint_clearances, inflated_obstacles,
+                                     keeps_clearance)
 from pipeline.core.robot import load_panda
 from pipeline.core.scene import BASE_LINK_PREFIX, Box, CollisionScene, densify
 from pipeline.core.tasks import Task
@@ -82,6 +83,19 @@ def test_box_clearances_equal_exhaustive_distances():
     exact = exhaustive_box_distances(boxes, qs).min(axis=0)
     np.testing.assert_allclose(box_clearances(boxes, qs), exact, atol=1e-9)
     np.testing.assert_allclose(box_clearances(boxes, qs, cap_m=0.05), np.minimum(exact, 0.05), atol=1e-9)
+
+
+def test_endpoint_clearances_are_the_endpoints_exact_distances_computed_once():
+    goal = READY + np.random.default_rng(5).uniform(-0.6, 0.6, 7)
+    boxes = [TABLE, Box((0.55, 0.25, 0.3), (0.05, 0.05, 0.1)), TILTED]
+    exact = exhaustive_box_distances(boxes, np.vstack([READY, goal])).min(axis=0)
+    first = endpoint_clearances(boxes, READY, goal, np.inf)
+    np.testing.assert_allclose(first, exact, atol=1e-9)
+    assert endpoint_clearances(tuple(boxes), READY.copy(), goal.copy(), np.inf) is first  # the same task: remembered
+    assert not first.flags.writeable  # shared between callers: nobody may change it
+    other = endpoint_clearances(boxes, READY, goal + 0.01, np.inf)  # another goal: computed
+    np.testing.assert_allclose(other, exhaustive_box_distances(boxes, np.vstack([READY, goal + 0.01])).min(axis=0),
+                               atol=1e-9)
 
 
 def test_promise_check_matches_the_exhaustive_decision():
