@@ -14,7 +14,8 @@ avoidance and escape; without all three; more seeds per batch (`candidates = 16`
 a longer descent (`avoid_steps = 150`); the avoidance evaluating every state, or every fourth, each
 step (`avoid_state_stride` 1 or 4; the default 2); avoidance steps of 0.05 rad (`avoid_step_rad`;
 default 0.03); exact checks every 5 steps (`avoid_check_every`; default 10); batches of 4 candidates
-(`candidates`; default 8); shortcuts at acceptance whose segments need only hold the payload within
+(`candidates`; default 8); the static-torque repair working above 0.95 or 0.9 of the limits
+(`repair_limit_scale`; default 0.985); shortcuts at acceptance whose segments need only hold the payload within
 the whole limit (`shortcut_torque_scale = 1`), densified to 0.1, 0.25 or 0.4 rad
 (`shortcut_spacing_rad`; the default 0.25), or none (`shortcut = False`); the same pipeline around
 random weights. With `--slower-than S`, a first pass plans every task with the default planner and
@@ -62,6 +63,8 @@ VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineCon
     "avoid-step-0.05": {"avoid_step_rad": 0.05},
     "avoid-check-5": {"avoid_check_every": 5},
     "seeds-4": {"candidates": 4},
+    "repair-0.95": {"repair_limit_scale": 0.95},
+    "repair-0.9": {"repair_limit_scale": 0.9},
     "random-weights": {"random_weights": 0},
 }
 

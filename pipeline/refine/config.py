@@ -24,6 +24,8 @@ class RefineConfig:
     # training data's normalization half-ranges, and a diffusion planner passes its checkpoint's own
     # -- static-torque repair (`repair.py`)
     repair_steps: int = 30  # Gauss-Newton steps on a path's static torque excess (0 = off)
+    repair_limit_scale: float = 0.985  # the repair works on the static torque above this fraction of the
+    # limits (0.97 with the earlier fixed-step repair)
     repair_overshoot: float = 1.5  # each step this many times the linearized step to the threshold
     repair_step_rad: float = 0.3  # largest joint change of a state per repair step
     repair_joint_weights: tuple[float, ...] = (0.1, 0.1, 0.3, 0.3, 1.0, 1.0, 1.0)  # how readily each joint
@@ -98,6 +100,8 @@ class RefineConfig:
                              f"{self.avoid_state_stride}")
         if not self.execution_margin >= 1.0:
             raise ValueError(f"execution_margin must be >= 1, got {self.execution_margin}")
+        if not 0 < self.repair_limit_scale <= 1:
+            raise ValueError(f"repair_limit_scale must be in (0, 1], got {self.repair_limit_scale}")
         if not 0 < self.limit_scale <= 1:
             raise ValueError(f"limit_scale must be in (0, 1], got {self.limit_scale}")
         if not (self.shortcut_margin_m >= 0 and 0 < self.shortcut_torque_scale <= 1 and self.shortcut_spacing_rad > 0):

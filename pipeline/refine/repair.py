@@ -11,14 +11,13 @@ from pipeline.core.tasks import Task
 from pipeline.refine.config import RefineConfig
 from pipeline.refine.limits import Q_HI, Q_LO, rederived
 
-REPAIR_LIMIT_SCALE = 0.985  # the repair works on the excess above this fraction of the limits
-# (0.97 with the earlier fixed-step repair)
+REPAIR_LIMIT_SCALE = RefineConfig.repair_limit_scale  # the fraction of the limits the repair works above, by default
 
 
 def repair_static_torque(q: np.ndarray, task: Task, tau: np.ndarray, dynamics: PayloadDynamics,
                          config: RefineConfig, metric: np.ndarray | None = None) -> np.ndarray:
     """Move the interior states of each path (B, N, 7) whose static torque (gravity and payload at
-    rest, `tau` (B, N, 7) from the caller's check) exceeds REPAIR_LIMIT_SCALE x the limits, until none
+    rest, `tau` (B, N, 7) from the caller's check) exceeds `config.repair_limit_scale` x the limits, until none
     does or `config.repair_steps` run out. Each step is a Gauss-Newton step per state on
     r = ||excess / tau_max|| in the metric `repair_joint_weights` (`metric`, the same as an array: the
     smallest weighted step that would zero r if the torque were linear in q), lengthened by
@@ -37,7 +36,7 @@ def repair_static_torque(q: np.ndarray, task: Task, tau: np.ndarray, dynamics: P
     inside[:, [0, -1]] = False  # the task fixes the endpoints
     inside = inside.reshape(-1, 1)
     for step in range(config.repair_steps):
-        excess = np.maximum(np.abs(tau) - REPAIR_LIMIT_SCALE * TAU_MAX, 0.0) * inside
+        excess = np.maximum(np.abs(tau) - config.repair_limit_scale * TAU_MAX, 0.0) * inside
         rows = np.flatnonzero(excess.any(axis=1))
         if len(rows) == 0:
             break
@@ -58,11 +57,11 @@ def repair_static_torque(q: np.ndarray, task: Task, tau: np.ndarray, dynamics: P
 
 def repaired_profiles(task: Task, q, dq, ddq, dynamics: PayloadDynamics, config: RefineConfig,
                       metric: np.ndarray | None = None):
-    """The profiles (B, N, 7 each) with the paths whose static torque exceeds REPAIR_LIMIT_SCALE x the
-    limits inside repaired and re-derived (one batched Pinocchio RNEA decides; most paths at moderate
+    """The profiles (B, N, 7 each) with the paths whose static torque exceeds `config.repair_limit_scale`
+    x the limits inside repaired and re-derived (one batched Pinocchio RNEA decides; most paths at moderate
     payloads skip the repair and come back as they were)."""
     tau = dynamics.static_torque(q.reshape(-1, 7), task.payload_kg).reshape(q.shape)
-    excess = np.abs(tau[:, 1:-1]) > REPAIR_LIMIT_SCALE * TAU_MAX  # the task fixes the endpoints
+    excess = np.abs(tau[:, 1:-1]) > config.repair_limit_scale * TAU_MAX  # the task fixes the endpoints
     rows = np.flatnonzero(excess.any(axis=(1, 2)))
     if len(rows) == 0:
         return q, dq, ddq
