@@ -41,7 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
-FAMILIES = ("shelf", "cage", "bin", "clutter", "under")
+FAMILIES = ("shelf", "cage", "bin", "clutter", "under")  # the default; "tabletop" may be named too
+ALLOWED_FAMILIES = FAMILIES + ("tabletop",)
 VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineConfig fields); "random_weights": seed
     "default": {},
     "no-guidance": {"guidance_beta": 0.0},
@@ -154,8 +155,8 @@ def main(argv=None) -> int:
         if name not in VARIANTS:
             ap.error(f"--variants: unknown variant {name!r}; one of {list(VARIANTS)}")
     for family in args.families:
-        if family not in FAMILIES:
-            ap.error(f"--families: unknown family {family!r}; one of {list(FAMILIES)}")
+        if family not in ALLOWED_FAMILIES:
+            ap.error(f"--families: unknown family {family!r}; one of {list(ALLOWED_FAMILIES)}")
     if args.per_family < 1 or args.budget <= 0:
         ap.error("--per-family must be >= 1 and --budget > 0")
 

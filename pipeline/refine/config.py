@@ -25,7 +25,10 @@ class RefineConfig:
     # -- static-torque repair (`repair.py`)
     repair_steps: int = 30  # Gauss-Newton steps on a path's static torque excess (0 = off)
     repair_limit_scale: float = 0.985  # the repair works on the static torque above this fraction of the
-    # limits (0.97 with the earlier fixed-step repair)
+    # limits. 0.9 leaves more torque to move with, and the time-optimal timing crawls less (the same 87/120
+    # tabletop tasks at 3 / 6 / 9 kg, 9 kg median duration 1.00 s against 1.46 s; `scene_inference.py
+    # --variants default repair-0.9`), but its 30 steps do not bring a wrist at 1.8x its limit under it
+    # (tests/test_refine.py's repair task), which 0.985 repairs
     repair_overshoot: float = 1.5  # each step this many times the linearized step to the threshold
     repair_step_rad: float = 0.3  # largest joint change of a state per repair step
     repair_joint_weights: tuple[float, ...] = (0.1, 0.1, 0.3, 0.3, 1.0, 1.0, 1.0)  # how readily each joint
