@@ -27,7 +27,8 @@ def rederived(task: Task, q: np.ndarray, scales: tuple[float, float, float]):
 
 def within_position_limits(task: Task, q, dq, ddq, passes: int, scales: tuple[float, float, float]):
     """The profiles (B, N, 7 each) with every path that leaves the joint range clipped into it (by
-    POSITION_INSET_RAD) and re-derived, at most `passes` times (a re-derivation can push a clipped path out again)."""
+    POSITION_INSET_RAD) and re-derived, at most `passes` times (a re-derivation can push a clipped path
+    out again)."""
     for _ in range(passes):
         out = np.flatnonzero(((q < Q_MIN) | (q > Q_MAX)).any(axis=(1, 2)))
         if len(out) == 0:
