@@ -193,11 +193,13 @@ def min_clearance(obstacles: list[Box], q: np.ndarray, model: ClearanceModel | N
     return float(walk.run(np.array([np.inf]), per_box=False)[0])
 
 
-def endpoint_clearances(obstacles, start, goal, cap_m: float) -> np.ndarray:
-    """`box_clearances` of a task's two endpoints, remembered for the last 64 (boxes, endpoints, cap):
-    every candidate of a plan asks the same, and in a scene of many boxes each costs tens of ms.
-    Read-only."""
+def endpoint_clearances(obstacles, start, goal, cap_m: float, model: ClearanceModel | None = None) -> np.ndarray:
+    """`box_clearances` of a task's two endpoints. With the default model, remembered for the last 64
+    (boxes, endpoints, cap), read-only: every candidate of a plan asks the same, and in a scene of many
+    boxes each costs tens of ms."""
     ends = np.vstack([np.asarray(start, dtype=float), np.asarray(goal, dtype=float)])
+    if model is not None:
+        return box_clearances(list(obstacles), ends, cap_m, model)
     return _endpoint_clearances(tuple(obstacles), ends.tobytes(), float(cap_m))
 
 
@@ -248,13 +250,8 @@ class ClearanceFloor:
         if not clearance_m >= 0:
             raise ValueError(f"clearance must be >= 0 m, got {clearance_m}")
         obstacles = tuple(obstacles)
-        if clearance_m <= 0:
-            floors = np.zeros(len(obstacles))
-        elif model is None:
-            floors = endpoint_clearances(obstacles, start, goal, clearance_m)
-        else:
-            ends = np.vstack([np.asarray(start, dtype=float), np.asarray(goal, dtype=float)])
-            floors = box_clearances(list(obstacles), ends, clearance_m, model)
+        floors = (endpoint_clearances(obstacles, start, goal, clearance_m, model) if clearance_m > 0
+                  else np.zeros(len(obstacles)))
         return cls(obstacles, float(clearance_m), np.maximum(floors, 0.0))
 
     @classmethod
