@@ -14,8 +14,9 @@ avoidance and escape; without all three; more seeds per batch (`candidates = 16`
 a longer descent (`avoid_steps = 150`); the avoidance evaluating every state, or every fourth, each
 step (`avoid_state_stride` 1 or 4; the default 2); avoidance steps of 0.05 rad (`avoid_step_rad`;
 default 0.03); exact checks every 5 steps (`avoid_check_every`; default 10); batches of 4 candidates
-(`candidates`; default 8); the static-torque repair working above 0.95 or 0.9 of the limits
-(`repair_limit_scale`; default 0.985); shortcuts at acceptance whose segments need only hold the payload within
+(`candidates`; default 8); the static-torque repair working above 0.95 or 0.985 of the limits
+(`repair_limit_scale`; default 0.9), or without its fallback to 0.985 where 0.9 cannot hold
+(`repair_fallback_scale = 0.9`); shortcuts at acceptance whose segments need only hold the payload within
 the whole limit (`shortcut_torque_scale = 1`), densified to 0.1, 0.25 or 0.4 rad
 (`shortcut_spacing_rad`; the default 0.25), or none (`shortcut = False`); the same pipeline around
 random weights. With `--slower-than S`, a first pass plans every task with the default planner and
@@ -24,8 +25,9 @@ where the avoidance runs, on which the variants are then compared; every variant
 the next task (side by side, so that the machine's drift in speed falls on all of them alike), each
 with the validator's memos emptied first (`cold_memos`), as if it planned alone. The network is
 `--checkpoint` (default: `sampling.default_checkpoint`, the scene model when there is one). Prints
-success and median plan time per variant, family and payload, and writes them with the command, git
-commit and date to `--out` (atomically). Only these procedural scenes are used here, never the
+success and median plan time per variant, family and payload, and writes them, with the medians of
+duration and plan time over the tasks that each variant and the first one named both solve, and with
+the command, git commit and date, to `--out` (atomically). Only these procedural scenes are used here, never the
 third-party benchmark tasks.
 """
 
@@ -65,7 +67,8 @@ VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineCon
     "avoid-check-5": {"avoid_check_every": 5},
     "seeds-4": {"candidates": 4},
     "repair-0.95": {"repair_limit_scale": 0.95},
-    "repair-0.9": {"repair_limit_scale": 0.9},
+    "repair-0.985": {"repair_limit_scale": 0.985},
+    "no-repair-fallback": {"repair_fallback_scale": 0.9},
     "random-weights": {"random_weights": 0},
 }
 
@@ -129,6 +132,20 @@ def summary(rows: list[dict]) -> dict:
             "plan_time_median_ms": round(float(np.median(ms)), 2) if len(rows) else None,
             "plan_time_success_median_ms": round(float(np.median(ms[ok])), 2) if ok.any() else None,
             "duration_median_s": round(float(np.median([r["t"][-1] for r, k in zip(rows, ok) if k])), 3) if ok.any() else None}
+
+
+def paired(rows: list[dict], reference: list[dict]) -> dict:
+    """Medians over the tasks that both a variant (`rows`) and the reference variant (`reference`, the
+    first one named; the same tasks in the same order) solve: duration and plan time, each as
+    [variant, reference]."""
+    both = [(r, ref) for r, ref in zip(rows, reference) if r["success"] and ref["success"]]
+    if not both:
+        return {"both_solve": 0}
+    med = lambda values: round(float(np.median(values)), 3)
+    return {"both_solve": len(both),
+            "duration_median_s": [med([r["t"][-1] for r, _ in both]), med([ref["t"][-1] for _, ref in both])],
+            "plan_time_median_ms": [med([1e3 * r["plan_time_s"] for r, _ in both]),
+                                    med([1e3 * ref["plan_time_s"] for _, ref in both])]}
 
 
 def _git_commit() -> str:
@@ -206,6 +223,12 @@ def main(argv=None) -> int:
                  "family": {f: summary([r for r in rows if r["family"] == f]) for f in args.families},
                  "payload": {f"{p:g}": summary([r for r in rows if r["payload_kg"] == p]) for p in args.payloads},
                  "failures": {}}
+        reference = rows_of[args.variants[0]]
+        if name != args.variants[0]:
+            entry[f"against_{args.variants[0]}"] = {
+                "all": paired(rows, reference),
+                "payload": {f"{p:g}": paired([r for r in rows if r["payload_kg"] == p],
+                                             [r for r in reference if r["payload_kg"] == p]) for p in args.payloads}}
         for r in rows:
             if not r["success"]:
                 reason = failure_kind(r["failure"])

@@ -561,13 +561,13 @@ def test_onednn_setting_is_scoped_to_the_network(overfit):
 
 def test_static_torque_repair_moves_the_wrist_before_the_shoulder():
     """A straight joint-space path whose middle cannot hold 9 kg at rest (the wrist at 1.8x its limit)
-    is brought under REPAIR_LIMIT_SCALE x the limits by a few Gauss-Newton steps, mostly of the wrist
+    is brought under 0.985 x the limits (a threshold the endpoints keep below) by a few Gauss-Newton steps, mostly of the wrist
     (the repair's joint metric; with equal weights the shoulder moved as far as the wrist, 0.3 rad);
     the endpoints and the states that were already inside stay put."""
     from pipeline.core.dynamics import PayloadDynamics
     from pipeline.core.robot import TAU_MAX
     from pipeline.core.tasks import Task
-    from pipeline.refine import REPAIR_LIMIT_SCALE, repair_static_torque
+    from pipeline.refine import repair_static_torque
     from pipeline.task_sampler import TABLE
 
     start = np.array([-0.3269, -0.1707, -0.375, -2.6584, -0.1037, 2.4966, 0.8852])
@@ -576,11 +576,12 @@ def test_static_torque_repair_moves_the_wrist_before_the_shoulder():
     dynamics = PayloadDynamics()
     q = np.linspace(start, goal, 64)[None]
     tau = dynamics.static_torque(q[0], 9.0)
-    over = np.any(np.abs(tau) > REPAIR_LIMIT_SCALE * TAU_MAX, axis=1)
+    scale = 0.985
+    over = np.any(np.abs(tau) > scale * TAU_MAX, axis=1)
     assert np.max(np.abs(tau) / TAU_MAX) > 1.7 and over.sum() > 10
-    repaired = repair_static_torque(q, task, tau[None], dynamics, RefineConfig(repair_steps=6))[0]
+    repaired = repair_static_torque(q, task, tau[None], dynamics, RefineConfig(repair_steps=6, repair_limit_scale=scale))[0]
     after = np.abs(dynamics.static_torque(repaired, 9.0)) / TAU_MAX
-    assert np.max(after) <= REPAIR_LIMIT_SCALE, np.max(after)
+    assert np.max(after) <= scale, np.max(after)
     assert np.array_equal(repaired[~over], q[0][~over])  # the endpoints among them
     moved = np.max(np.abs(repaired - q[0]), axis=0)
     assert moved[:2].max() < 0.5 * moved[4:].max(), moved

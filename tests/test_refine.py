@@ -13,7 +13,8 @@ from pipeline.core.scene import Box
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator, first_collision
 from pipeline.planners.base import Trajectory
-from pipeline.refine import (COLLISION_FAILURE, REPAIR_LIMIT_SCALE, STATIC_TORQUE_FAILURE, RefineConfig, Refiner)
+from pipeline.refine import (COLLISION_FAILURE, REPAIR_FALLBACK_SCALE, REPAIR_LIMIT_SCALE, STATIC_TORQUE_FAILURE,
+                             RefineConfig, Refiner)
 from pipeline.task_sampler import TABLE
 
 
@@ -100,9 +101,35 @@ def test_a_path_that_cannot_hold_the_payload_at_rest_is_repaired(validator):
     (repaired,) = list(Refiner(RefineConfig(), validator.dynamics).refine(task, line))
     assert isinstance(repaired, Trajectory), repaired
     assert np.max(np.abs(validator.dynamics.static_torque(repaired.q, 9.0)) / TAU_MAX) <= 1.0
-    assert np.max(np.abs(validator.dynamics.static_torque(repaired.q[1:-1], 9.0)) / TAU_MAX) < REPAIR_LIMIT_SCALE + 0.01
+    assert np.max(np.abs(validator.dynamics.static_torque(repaired.q[1:-1], 9.0)) / TAU_MAX) < REPAIR_FALLBACK_SCALE + 0.01
     verdict = validator.check(task, repaired.t, repaired.q, repaired.qd, repaired.qdd)
     assert verdict.valid, verdict.reason
+
+
+def test_the_repair_falls_back_where_its_aim_cannot_hold(validator):
+    """The repair task's goal holds 9 kg with its shoulder (joint 2) at 0.98 of its limit: aiming at
+    REPAIR_LIMIT_SCALE (0.9) there moves the states next to the goal, and the re-derivation pulls them
+    back over the limit, so without the fallback the path is dropped; with it the path is repaired
+    again at REPAIR_FALLBACK_SCALE and valid. Where the endpoints hold the payload within the aim, the
+    repair keeps its headroom: the same path at 6 kg (its middle at 1.26x) ends under 0.9, not 0.985."""
+    task = Task("repair", REPAIR_START, REPAIR_GOAL, 9.0, [TABLE])
+    at_goal = np.abs(validator.dynamics.static_torque(REPAIR_GOAL[None], 9.0)[0]) / TAU_MAX
+    assert REPAIR_LIMIT_SCALE < at_goal.max() < REPAIR_FALLBACK_SCALE
+    no_fallback = RefineConfig(repair_fallback_scale=REPAIR_LIMIT_SCALE)
+    assert list(Refiner(no_fallback, validator.dynamics).refine(task, straight(task))) == [STATIC_TORQUE_FAILURE]
+    (repaired,) = list(Refiner(RefineConfig(), validator.dynamics).refine(task, straight(task)))
+    assert isinstance(repaired, Trajectory), repaired
+    assert validator.check(task, repaired.t, repaired.q, repaired.qd, repaired.qdd).valid
+
+    light = Task("repair-6kg", REPAIR_START, REPAIR_GOAL, 6.0, [TABLE])
+    line = straight(light)
+    before = np.abs(validator.dynamics.static_torque(line[0, 1:-1], 6.0)) / TAU_MAX
+    ends = np.abs(validator.dynamics.static_torque(np.stack([REPAIR_START, REPAIR_GOAL]), 6.0)) / TAU_MAX
+    assert before.max() > 1.0 and ends.max() < REPAIR_LIMIT_SCALE
+    (timed,) = list(Refiner(RefineConfig(), validator.dynamics).refine(light, line))
+    assert isinstance(timed, Trajectory), timed
+    after = np.abs(validator.dynamics.static_torque(timed.q[1:-1], 6.0)) / TAU_MAX
+    assert after.max() <= REPAIR_LIMIT_SCALE + 0.01, after.max()
 
 
 def test_an_avoided_path_that_cannot_hold_the_payload_is_repaired_again(validator):

@@ -12,11 +12,12 @@ from pipeline.refine.config import TIMINGS, RefineConfig
 from pipeline.refine.executable import executable_candidate, slowdown_factor
 from pipeline.refine.limits import constrained_profiles, rederived, within_position_limits
 from pipeline.refine.refine import COLLISION_FAILURE, Refiner
-from pipeline.refine.repair import REPAIR_LIMIT_SCALE, repair_static_torque, repaired_profiles
+from pipeline.refine.repair import REPAIR_FALLBACK_SCALE, REPAIR_LIMIT_SCALE, repair_static_torque, repaired_profiles
 from pipeline.refine.timing import STATIC_TORQUE_FAILURE, TIME_OPTIMAL_FAILURE, optimal_timing, uniform_timing
 
 __all__ = [
-    "COLLISION_FAILURE", "REPAIR_LIMIT_SCALE", "STATIC_TORQUE_FAILURE", "TIME_OPTIMAL_FAILURE", "TIMINGS",
+    "COLLISION_FAILURE", "REPAIR_FALLBACK_SCALE", "REPAIR_LIMIT_SCALE", "STATIC_TORQUE_FAILURE",
+    "TIME_OPTIMAL_FAILURE", "TIMINGS",
     "RefineConfig", "Refiner", "avoid_collisions", "avoided_paths", "constrained_profiles", "covariant_metric",
     "executable_candidate",
     "optimal_timing", "rederived", "repair_static_torque", "repaired_profiles", "slowdown_factor", "uniform_timing",

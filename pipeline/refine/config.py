@@ -24,11 +24,14 @@ class RefineConfig:
     # training data's normalization half-ranges, and a diffusion planner passes its checkpoint's own
     # -- static-torque repair (`repair.py`)
     repair_steps: int = 30  # Gauss-Newton steps on a path's static torque excess (0 = off)
-    repair_limit_scale: float = 0.985  # the repair works on the static torque above this fraction of the
-    # limits. 0.9 leaves more torque to move with, and the time-optimal timing crawls less (the same 87/120
-    # tabletop tasks at 3 / 6 / 9 kg, 9 kg median duration 1.00 s against 1.46 s; `scene_inference.py
-    # --variants default repair-0.9`), but its 30 steps do not bring a wrist at 1.8x its limit under it
-    # (tests/test_refine.py's repair task), which 0.985 repairs
+    repair_limit_scale: float = 0.9  # the repair works on the static torque above this fraction of the
+    # limits, leaving the timing torque to move with. Against 0.985, side by side: 120 held-out tabletop tasks
+    # at 3 / 6 / 9 kg, the same 87 solved, 9 kg median duration 1.00 s against 1.46 s; the 57 of 180
+    # procedural scene tasks the planner takes over 0.3 s on, 48 solved against 46 (reports/repair_scale_*.json)
+    repair_fallback_scale: float = 0.985  # a path whose repair leaves its static torque above this fraction
+    # (the re-derivation pulled it back: next to an endpoint that itself holds the payload above
+    # `repair_limit_scale`, as the goal of tests/test_refine.py's repair task, its shoulder at 0.98) is
+    # repaired again from where it was, above this fraction only
     repair_overshoot: float = 1.5  # each step this many times the linearized step to the threshold
     repair_step_rad: float = 0.3  # largest joint change of a state per repair step
     repair_joint_weights: tuple[float, ...] = (0.1, 0.1, 0.3, 0.3, 1.0, 1.0, 1.0)  # how readily each joint
@@ -103,8 +106,9 @@ class RefineConfig:
                              f"{self.avoid_state_stride}")
         if not self.execution_margin >= 1.0:
             raise ValueError(f"execution_margin must be >= 1, got {self.execution_margin}")
-        if not 0 < self.repair_limit_scale <= 1:
-            raise ValueError(f"repair_limit_scale must be in (0, 1], got {self.repair_limit_scale}")
+        if not 0 < self.repair_limit_scale <= self.repair_fallback_scale <= 1:
+            raise ValueError("0 < repair_limit_scale <= repair_fallback_scale <= 1 required, got "
+                             f"{self.repair_limit_scale}, {self.repair_fallback_scale}")
         if not 0 < self.limit_scale <= 1:
             raise ValueError(f"limit_scale must be in (0, 1], got {self.limit_scale}")
         if not (self.shortcut_margin_m >= 0 and 0 < self.shortcut_torque_scale <= 1 and self.shortcut_spacing_rad > 0):

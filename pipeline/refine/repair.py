@@ -3,6 +3,8 @@ alone exceed the torque limits somewhere) are moved until they can; no time scal
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from pipeline.core.dynamics import PayloadDynamics
@@ -12,6 +14,7 @@ from pipeline.refine.config import RefineConfig
 from pipeline.refine.limits import Q_HI, Q_LO, rederived
 
 REPAIR_LIMIT_SCALE = RefineConfig.repair_limit_scale  # the fraction of the limits the repair works above, by default
+REPAIR_FALLBACK_SCALE = RefineConfig.repair_fallback_scale  # and the one it falls back to, by default
 
 
 def repair_static_torque(q: np.ndarray, task: Task, tau: np.ndarray, dynamics: PayloadDynamics,
@@ -59,13 +62,26 @@ def repaired_profiles(task: Task, q, dq, ddq, dynamics: PayloadDynamics, config:
                       metric: np.ndarray | None = None):
     """The profiles (B, N, 7 each) with the paths whose static torque exceeds `config.repair_limit_scale`
     x the limits inside repaired and re-derived (one batched Pinocchio RNEA decides; most paths at moderate
-    payloads skip the repair and come back as they were)."""
+    payloads skip the repair and come back as they were). A repaired path that the re-derivation leaves
+    above `config.repair_fallback_scale` x the limits is repaired again from where it was, at that scale."""
     tau = dynamics.static_torque(q.reshape(-1, 7), task.payload_kg).reshape(q.shape)
-    excess = np.abs(tau[:, 1:-1]) > config.repair_limit_scale * TAU_MAX  # the task fixes the endpoints
-    rows = np.flatnonzero(excess.any(axis=(1, 2)))
+    rows = _over(tau, config.repair_limit_scale)
     if len(rows) == 0:
         return q, dq, ddq
     q, dq, ddq = q.copy(), dq.copy(), ddq.copy()
+    before = q[rows], dq[rows], ddq[rows]
     q[rows], dq[rows], ddq[rows] = rederived(task, repair_static_torque(q[rows], task, tau[rows], dynamics, config, metric),
                                              config.profile_scales)
+    if config.repair_fallback_scale > config.repair_limit_scale:
+        after = dynamics.static_torque(q[rows].reshape(-1, 7), task.payload_kg).reshape(q[rows].shape)
+        again = _over(after, config.repair_fallback_scale)
+        if len(again):
+            fallback = replace(config, repair_limit_scale=config.repair_fallback_scale)
+            again_q, again_dq, again_ddq = repaired_profiles(task, *(b[again] for b in before), dynamics, fallback, metric)
+            q[rows[again]], dq[rows[again]], ddq[rows[again]] = again_q, again_dq, again_ddq
     return q, dq, ddq
+
+
+def _over(tau: np.ndarray, scale: float) -> np.ndarray:
+    """The paths (rows of `tau`, B x N x 7) whose static torque exceeds `scale` x the limits inside."""
+    return np.flatnonzero((np.abs(tau[:, 1:-1]) > scale * TAU_MAX).any(axis=(1, 2)))  # the task fixes the endpoints
