@@ -65,6 +65,15 @@ class RefineConfig:
     # screened with the uniform timing and only the one `Refiner.accept` is about to return is timed
     # time-optimally (one call per plan; the uniform one is kept where that finds none, or none shorter);
     # "candidate" = every candidate time-optimally as `refine` yields it
+    time_optimal_samples: int = 64  # output samples (at least the path's own) and reachability grid points of
+    time_optimal_gridpoints: int = 80  # the time-optimal timing (`time_optimal.TimeOptimalConfig.gridpoints`).
+    # Denser, the 1 kHz stream's quintics between samples follow the smoothed motion and the grid misses
+    # less of a path's curvature, so fewer timings back off: on the accepted candidates of 42 held-out
+    # procedural tasks at 5 / 7 kg, 256 samples on 240 points timed the same paths in a median 1.45 s (mean
+    # 1.82 s) against 1.57 s (2.52 s), never longer. In the planner it did not pay: on the 44 slow procedural
+    # tasks 35 solved against 38 (the denser samples follow the spline's swing past the obstacles, which
+    # SPEC 6.7 then sees), and tabletop plan time rose by a quarter (`scene_inference.py --variants default
+    # time-optimal-256-on-240`)
     limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
     time_scaling_rounds: int = 3  # grid rounds of the uniform scaling's search (each 8x finer): durations at
     # most 0.2% above the shortest (6 rounds: 4e-6), 0.06 ms a 9 kg try sooner
@@ -104,6 +113,9 @@ class RefineConfig:
         if self.avoid_check_every < 1 or self.avoid_state_stride < 1:
             raise ValueError(f"avoid_check_every and avoid_state_stride must be >= 1, got {self.avoid_check_every}, "
                              f"{self.avoid_state_stride}")
+        if self.time_optimal_samples < 4 or self.time_optimal_gridpoints < 3:
+            raise ValueError(f"time_optimal_samples must be >= 4 and time_optimal_gridpoints >= 3, got "
+                             f"{self.time_optimal_samples}, {self.time_optimal_gridpoints}")
         if not self.execution_margin >= 1.0:
             raise ValueError(f"execution_margin must be >= 1, got {self.execution_margin}")
         if not 0 < self.repair_limit_scale <= self.repair_fallback_scale <= 1:

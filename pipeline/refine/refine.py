@@ -41,7 +41,7 @@ from pipeline.refine.executable import executable_candidate
 from pipeline.refine.limits import constrained_profiles
 from pipeline.refine.repair import repaired_profiles
 from pipeline.refine.shortcut import SegmentCheck, shortcut_waypoints
-from pipeline.refine.timing import optimal_timing, uniform_timing
+from pipeline.refine.timing import optimal_timing, time_optimal_path_timing, uniform_timing
 
 COLLISION_FAILURE = "SPEC 6.7: collision along the sampled path"
 
@@ -127,8 +127,6 @@ class Refiner:
     def _shortcut(self, task: Task, candidate: Trajectory, clearance_m: float) -> Trajectory | None:
         """The candidate's shortcut path (`shortcut.shortcut_waypoints`), densified and timed
         time-optimally, when it has fewer waypoints, is faster, and passes what `accept` asks; else None."""
-        from pipeline.refine.time_optimal import time_optimal_trajectory  # as timing.py: only for this timing
-
         cfg = self.config
         check = SegmentCheck(task, self.dynamics, max(cfg.shortcut_margin_m, clearance_m), cfg.shortcut_torque_scale)
         waypoints = shortcut_waypoints(candidate.q, check)
@@ -137,8 +135,7 @@ class Refiner:
         path = densify(waypoints, cfg.shortcut_spacing_rad)
         if len(path) < 4:  # the spline fit wants a few points: a straight shortcut split in thirds
             path = np.linspace(waypoints[0], waypoints[-1], 4) if len(waypoints) == 2 else path
-        timed = time_optimal_trajectory(task, path, self.dynamics, samples=len(candidate.q),
-                                        limit_scale=cfg.limit_scale)
+        timed = time_optimal_path_timing(task, path, self.dynamics, cfg)
         if timed is None or not timed.t[-1] < candidate.t[-1]:
             return None
         accepted = self._accepted(task, timed, clearance_m)

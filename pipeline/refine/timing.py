@@ -34,17 +34,27 @@ def uniform_timing(task: Task, q, dq, ddq, duration: float, dynamics: PayloadDyn
 
 def optimal_timing(task: Task, q, duration: float, dynamics: PayloadDynamics,
                         config: RefineConfig) -> Trajectory | str:
-    """The path q (N, 7) timed by `pipeline.refine.time_optimal.time_optimal_trajectory` (imported
-    here, only for this timing): non-uniform, as short as the limits at the payload allow, jerk-limited.
-    A longer `duration` stretches the result uniformly to it. The function may resample along the
+    """The path q (N, 7) timed by `time_optimal_path_timing`: non-uniform, as short as the limits at the
+    payload allow, jerk-limited, with `config.time_optimal_samples` samples (q's own count where that is
+    more). A longer `duration` stretches the result uniformly to it. The function resamples along the
     path: callers screen the returned positions again. The reason instead when it finds no timing."""
     from pipeline.core.retime import stretch
-    from pipeline.refine.time_optimal import time_optimal_trajectory
 
-    traj = time_optimal_trajectory(task, q, dynamics, samples=len(q), limit_scale=config.limit_scale)
+    traj = time_optimal_path_timing(task, q, dynamics, config)
     if traj is None:
         return TIME_OPTIMAL_FAILURE
     if float(duration) > traj.t[-1] > 0:
         t, qd, qdd = stretch(traj.t, traj.qd, traj.qdd, float(duration) / traj.t[-1])
         traj = Trajectory(t, traj.q, qd, qdd)
     return traj
+
+
+def time_optimal_path_timing(task: Task, q, dynamics: PayloadDynamics, config: RefineConfig) -> Trajectory | None:
+    """`pipeline.refine.time_optimal.time_optimal_trajectory` of the path q (N, 7) with the refinement's
+    settings (`config.limit_scale`, `time_optimal_samples`, `time_optimal_gridpoints`; imported here,
+    only for this timing), or None."""
+    from pipeline.refine.time_optimal import TimeOptimalConfig, time_optimal_trajectory
+
+    return time_optimal_trajectory(task, q, dynamics, samples=max(len(q), config.time_optimal_samples),
+                                   limit_scale=config.limit_scale,
+                                   config=TimeOptimalConfig(gridpoints=config.time_optimal_gridpoints))
