@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +51,8 @@ class EvalParams:
     workspace_methods: list = field(default_factory=lambda: ["diffusion-ddim/one-hot", "toppra-torque"])
     record_tasks: int = 5  # MCAP recording of the first tasks of every method
     training_data: str = "data/train-12k"
-    resume: bool = False  # reuse the per-method tables already in `out` / `cache` (same tasks and models!)
+    resume: bool = False  # read back the per-method tables already in `tables` / `cache` that were planned
+    # by the same code, models, settings and tasks (`job_fingerprint`); plan the others
     cache: str = "data/eval-cache/quick"  # trajectory tables of the sweep and the workspace (not committed)
     tables: str = ""  # folder of the per-method trajectory tables and the MCAP recording (a DVC output,
     # never git); "" = `out` itself
@@ -130,6 +132,44 @@ def _job_table(cache_dir: Path, spec: str) -> Path:
     return cache_dir / f"{file_token(spec)}.parquet"
 
 
+_UNPLANNED_KEYS = ("out", "metrics", "tables", "cache", "resume", "workers", "record_tasks")  # settings that
+# change where results go or how many run at once, not what a job plans
+
+
+@lru_cache(maxsize=8)
+def _code_and_models_digest(models: str) -> str:
+    """sha256 over the package's Python sources and the files under `models` (names and contents)."""
+    import hashlib
+
+    import pipeline
+
+    h = hashlib.sha256()
+    for root in (Path(pipeline.__file__).resolve().parent, Path(models)):
+        files = sorted(f for f in root.rglob("*") if f.is_file() and (root.name != "pipeline" or f.suffix == ".py"))
+        for f in files:
+            h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def job_fingerprint(job) -> str:
+    """What a job's table depends on: the package's code, the models, the job's method and planning
+    settings and its task file's contents. `resume` reads a table back only when the fingerprint
+    written beside it (`<table>.fingerprint`) is this one: a table planned by other code, models or
+    settings is planned again."""
+    import hashlib
+
+    spec, _, tasks_path, p_dict, job_index = job
+    settings = {k: v for k, v in p_dict.items() if k not in _UNPLANNED_KEYS}
+    h = hashlib.sha256(_code_and_models_digest(str(p_dict.get("models", "models"))).encode())
+    h.update(json.dumps([spec, job_index, settings], sort_keys=True, default=str).encode())
+    h.update(Path(tasks_path).read_bytes())
+    return h.hexdigest()[:32]
+
+
+def _fingerprint_path(table: Path) -> Path:
+    return table.with_suffix(".fingerprint")
+
+
 def _read_rows(path: Path) -> list[dict]:
     import pyarrow.parquet as pq
 
@@ -153,9 +193,9 @@ def _read_rows(path: Path) -> list[dict]:
 
 def _run_jobs(jobs, workers: int, desc: str, cache_dir: Path, resume: bool,
               reused: list | None = None) -> list[tuple[str, float, list[dict]]]:
-    """Run the jobs; each job's rows are also written to cache_dir/<method>.parquet. With `resume`,
-    a job whose table already holds every requested payload is read back instead of re-run (its path
-    appended to `reused`)."""
+    """Run the jobs; each job's rows are also written to cache_dir/<method>.parquet, its
+    `job_fingerprint` beside it. With `resume`, a job whose table holds every requested payload and was
+    planned under the same fingerprint is read back instead of re-run (its path appended to `reused`)."""
     from pipeline.data.executor import ExecutorConfig, map_jobs
     from pipeline.planners import rows_table
     from pipeline.shards import write_table_atomic
@@ -163,7 +203,8 @@ def _run_jobs(jobs, workers: int, desc: str, cache_dir: Path, resume: bool,
     out, todo = [], []
     for job in jobs:
         path = _job_table(cache_dir, job[0])
-        if resume and path.exists():
+        stamp = _fingerprint_path(path)
+        if resume and path.exists() and stamp.exists() and stamp.read_text().strip() == job_fingerprint(job):
             rows = _read_rows(path)
             by_payload = {}
             for r in rows:
@@ -177,8 +218,13 @@ def _run_jobs(jobs, workers: int, desc: str, cache_dir: Path, resume: bool,
     if not todo:
         return out
 
+    fingerprints = {job[0]: job_fingerprint(job) for job in todo}
+
     def keep(res):
-        write_table_atomic(_job_table(cache_dir, res[0][0]), rows_table([r for _, _, rows in res for r in rows]))
+        table = _job_table(cache_dir, res[0][0])
+        _fingerprint_path(table).unlink(missing_ok=True)  # never a fingerprint beside another run's table
+        write_table_atomic(table, rows_table([r for _, _, rows in res for r in rows]))
+        write_atomic(_fingerprint_path(table), (fingerprints[res[0][0]] + "\n").encode())
         out.extend(res)
 
     # one fresh process per job (OMPL is seeded once per process), as the data stages run theirs

@@ -85,3 +85,35 @@ def test_method_specs_name_their_encoding_and_variant():
             method_variant(bad)
     with pytest.raises(ValueError, match="variant"):
         EvalParams.from_dict({"methods": ["diffusion-ddim/one-hot@nope"]})
+
+
+def test_resume_reads_back_only_tables_planned_under_the_same_fingerprint(tmp_path):
+    """A job's table is read back by `resume` only when the fingerprint beside it (code, models, the
+    job's settings and tasks) is the job's own: the same job again is read back, the same method under
+    another planning setting is planned again (and its table takes the new fingerprint)."""
+    from dataclasses import asdict
+
+    from pipeline.core.tasks import save_tasks
+    from pipeline.evaluate import _fingerprint_path, _job_table, _run_jobs, job_fingerprint
+    from pipeline.task_sampler import sample_tasks
+
+    tasks_path = tmp_path / "tasks.json"
+    save_tasks(tasks_path, sample_tasks(1, 5, payload_kg=3.0, prefix="r", progress=False))
+    settings = asdict(EvalParams(budget_s=0.5, models=str(tmp_path / "models")))
+    job = ("toppra-torque", [40.0], str(tasks_path), settings, 0)  # 40 kg: refused at once, nothing to plan
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    stamp = _fingerprint_path(_job_table(cache, "toppra-torque"))
+
+    def reused_by(j) -> list:
+        reused = []
+        (spec, payload, rows), = _run_jobs([j], 1, "test", cache, True, reused)
+        assert spec == "toppra-torque" and payload == 40.0 and len(rows) == 1 and not rows[0]["success"]
+        return reused
+
+    assert reused_by(job) == [] and stamp.read_text().strip() == job_fingerprint(job)
+    assert reused_by(job) == [str(_job_table(cache, "toppra-torque"))]
+    other = ("toppra-torque", [40.0], str(tasks_path), {**settings, "budget_s": 0.6}, 0)
+    assert job_fingerprint(other) != job_fingerprint(job)
+    assert job_fingerprint(("toppra-torque", [40.0], str(tasks_path), {**settings, "workers": 7}, 0)) == job_fingerprint(job)
+    assert reused_by(other) == [] and stamp.read_text().strip() == job_fingerprint(other)
