@@ -130,7 +130,7 @@ evaluate_full:
   cache: data/eval-cache/full
   resume: true
   models: models
-  training_data: data/train-12k
+  training_data: ""    # no label-support row: the stage then needs no training data (as evaluate_500)
   seed: 2025
   n_tasks: 100
   payloads: [3.0, 6.0, 9.0]
@@ -147,9 +147,9 @@ evaluate_full:
   workspace_payloads: [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0]
   record_tasks: 5
 
-# The 500-task benchmark (the paper's size) on the shipped models, success rates only: two jobs at a
-# time (planning times there are not comparable across methods), tables outside git.
-#   supernominal evaluate --section evaluate_500   (about 30 min here)
+# The 500-task benchmark (the paper's size) on the shipped models, success rates only, tables outside
+# git; one job at a time, as evaluate_full, so that the two can run side by side on two cores.
+#   supernominal evaluate --section evaluate_500   (about 50 min here)
 evaluate_500:
   out: reports/eval-500
   tables: reports/eval-500/tables   # a DVC output, not git
@@ -167,7 +167,7 @@ evaluate_500:
             kinodynamic-rrt]
   budget_s: 2.0
   candidates: 8
-  workers: 2
+  workers: 1
   sweep_tasks: 1
   sweep_payloads: [3]
   sweep_encodings: [one-hot]

@@ -218,9 +218,8 @@ stages:
   evaluate_full:
     wdir: ..
     cmd: supernominal evaluate --params params.yaml --section evaluate_full
-    deps: &evaluate_deps
+    deps:  # the section reports no label support (training_data ""): no training data needed
       - models
-      - data/train-12k
       - pipeline/cli.py
       - pipeline/params.py
       - pipeline/evaluate.py
@@ -255,7 +254,7 @@ stages:
   evaluate_500:
     wdir: ..
     cmd: supernominal evaluate --params params.yaml --section evaluate_500
-    deps:  # as evaluate_full's, without the training data (its section reports no label support)
+    deps:  # as evaluate_full's
       - models
       - pipeline/cli.py
       - pipeline/params.py
