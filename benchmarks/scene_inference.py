@@ -16,8 +16,9 @@ step (`avoid_state_stride` 1 or 4; the default 2); avoidance steps of 0.05 rad (
 default 0.03); exact checks every 5 steps (`avoid_check_every`; default 10); batches of 4 candidates
 (`candidates`; default 8); the static-torque repair working above 0.95 or 0.985 of the limits
 (`repair_limit_scale`; default 0.9), or without its fallback to 0.985 where 0.9 cannot hold
-(`repair_fallback_scale = 0.9`); the time-optimal timing with 256 output samples on 240 grid points
-(`time_optimal_samples`, `time_optimal_gridpoints`; default 64 on 80); shortcuts at acceptance whose segments need only hold the payload within
+(`repair_fallback_scale = 0.9`); the time-optimal timing always on 256 output samples and 240 grid points
+(`time_optimal_samples`, `time_optimal_gridpoints`; by default 64 on 80, and 256 on 240 only where that
+backs off below 0.9 of the limit scale), or never (`time_optimal_retry_below = 0`); shortcuts at acceptance whose segments need only hold the payload within
 the whole limit (`shortcut_torque_scale = 1`), densified to 0.1, 0.25 or 0.4 rad
 (`shortcut_spacing_rad`; the default 0.25), or none (`shortcut = False`); the same pipeline around
 random weights. With `--slower-than S`, a first pass plans every task with the default planner and
@@ -70,6 +71,7 @@ VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineCon
     "repair-0.95": {"repair_limit_scale": 0.95},
     "repair-0.985": {"repair_limit_scale": 0.985},
     "time-optimal-256-on-240": {"time_optimal_samples": 256, "time_optimal_gridpoints": 240},
+    "time-optimal-no-retry": {"time_optimal_retry_below": 0.0},
     "no-repair-fallback": {"repair_fallback_scale": 0.9},
     "random-weights": {"random_weights": 0},
 }

@@ -106,29 +106,46 @@ def test_a_path_that_cannot_hold_the_payload_at_rest_is_repaired(validator):
     assert verdict.valid, verdict.reason
 
 
-def test_the_time_optimal_timing_of_a_winding_path_is_shorter_on_denser_samples_and_grid(validator):
-    """A joint-space zigzag (five corners of the elbow) at 7 kg: the refinement's time-optimal timing
-    on 256 samples and 240 grid points (RefineConfig's time_optimal_samples, time_optimal_gridpoints)
-    backs off its limits less after the final check and finishes sooner than on the default 64 samples
-    and 80 points; both are valid (SPEC 6) and executable at 1 kHz (SPEC 8), each with its sample count."""
-    from pipeline.core.execution import check_executable
+def _zigzag(corners: int, payload_kg: float):
+    """A task and a joint-space zigzag path for it: the elbow (joint 4) swings +-0.25 rad at `corners`
+    corners while the shoulder pan turns 1.2 rad, densified to 0.25 rad."""
     from pipeline.core.scene import densify
-    from pipeline.refine.timing import time_optimal_path_timing
 
     start = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8])
     goal = start + np.array([1.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    corners = [start + (goal - start) * i / 10 + np.eye(NDOF)[3] * (0.25 if i % 2 else -0.25) for i in range(1, 10)]
-    path = densify(np.vstack([start, *corners, goal]), 0.25)
-    task = Task("zigzag", start, goal, 7.0, [TABLE])
-    dense = time_optimal_path_timing(task, path, validator.dynamics,
-                                     RefineConfig(time_optimal_samples=256, time_optimal_gridpoints=240))
-    sparse = time_optimal_path_timing(task, path, validator.dynamics, RefineConfig())
+    n = corners + 1
+    points = [start + (goal - start) * i / n + np.eye(NDOF)[3] * (0.25 if i % 2 else -0.25) for i in range(1, n)]
+    return Task("zigzag", start, goal, payload_kg, [TABLE]), densify(np.vstack([start, *points, goal]), 0.25)
+
+
+def test_the_time_optimal_timing_of_a_winding_path_is_shorter_on_denser_samples_and_grid(validator):
+    """A zigzag of nine corners at 7 kg: the time-optimal timing on 256 samples and 240 grid points
+    backs off its limits less after the final check and finishes sooner than on the default 64 samples
+    and 80 points (no retry); both are valid (SPEC 6) and executable at 1 kHz (SPEC 8). Fifteen corners at
+    3 kg back the sparse timing off below `time_optimal_retry_below`: the default then retries densely
+    and keeps the dense timing, shorter."""
+    from pipeline.core.execution import check_executable
+    from pipeline.refine.timing import time_optimal_path_timing
+
+    dense_cfg = RefineConfig(time_optimal_samples=256, time_optimal_gridpoints=240)
+    sparse_cfg = RefineConfig(time_optimal_retry_below=0.0)
+    task, path = _zigzag(9, 7.0)
+    dense = time_optimal_path_timing(task, path, validator.dynamics, dense_cfg)
+    sparse = time_optimal_path_timing(task, path, validator.dynamics, sparse_cfg)
     for traj in (dense, sparse):
         assert traj is not None
         assert validator.check(task, traj.t, traj.q, traj.qd, traj.qdd).valid
         assert check_executable(task, traj.t, traj.q, traj.qd, traj.qdd, validator.dynamics).executable
     assert len(dense.t) == 256 and len(sparse.t) == 64
     assert dense.t[-1] < 0.95 * sparse.t[-1], (dense.t[-1], sparse.t[-1])
+    assert time_optimal_path_timing(task, path, validator.dynamics, RefineConfig()).t[-1] == sparse.t[-1]  # no retry
+
+    task, path = _zigzag(15, 3.0)
+    sparse = time_optimal_path_timing(task, path, validator.dynamics, sparse_cfg)
+    retried = time_optimal_path_timing(task, path, validator.dynamics, RefineConfig())
+    assert len(retried.t) == RefineConfig().time_optimal_retry_samples
+    assert retried.t[-1] < 0.95 * sparse.t[-1], (retried.t[-1], sparse.t[-1])
+    assert validator.check(task, retried.t, retried.q, retried.qd, retried.qdd).valid
 
 
 def test_the_repair_falls_back_where_its_aim_cannot_hold(validator):

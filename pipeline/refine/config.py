@@ -66,14 +66,16 @@ class RefineConfig:
     # time-optimally (one call per plan; the uniform one is kept where that finds none, or none shorter);
     # "candidate" = every candidate time-optimally as `refine` yields it
     time_optimal_samples: int = 64  # output samples (at least the path's own) and reachability grid points of
-    time_optimal_gridpoints: int = 80  # the time-optimal timing (`time_optimal.TimeOptimalConfig.gridpoints`).
-    # Denser, the 1 kHz stream's quintics between samples follow the smoothed motion and the grid misses
-    # less of a path's curvature, so fewer timings back off: on the accepted candidates of 42 held-out
-    # procedural tasks at 5 / 7 kg, 256 samples on 240 points timed the same paths in a median 1.45 s (mean
-    # 1.82 s) against 1.57 s (2.52 s), never longer. In the planner it did not pay: on the 44 slow procedural
-    # tasks 35 solved against 38 (the denser samples follow the spline's swing past the obstacles, which
-    # SPEC 6.7 then sees), and tabletop plan time rose by a quarter (`scene_inference.py --variants default
-    # time-optimal-256-on-240`)
+    time_optimal_gridpoints: int = 80  # the time-optimal timing (`time_optimal.TimeOptimalConfig.gridpoints`)
+    time_optimal_retry_below: float = 0.9  # a timing that found none, or had to back its limit scale off below
+    # this share of `limit_scale`, is tried again on the retry's samples and grid, and the shorter kept
+    # (0 = never): denser, the 1 kHz stream's quintics between samples follow the smoothed motion and the
+    # grid misses less of a winding path's curvature, so the timing backs off less. On the accepted
+    # candidates of 42 held-out procedural tasks at 5 / 7 kg, 256 samples on 240 points timed the same paths
+    # in a median 1.45 s (mean 1.82 s) against 1.57 s (2.52 s) on 64 on 80, never longer; always dense, it
+    # cost the tabletop plans a third more time (reports/time_optimal_density_*.json)
+    time_optimal_retry_samples: int = 256
+    time_optimal_retry_gridpoints: int = 240
     limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
     time_scaling_rounds: int = 3  # grid rounds of the uniform scaling's search (each 8x finer): durations at
     # most 0.2% above the shortest (6 rounds: 4e-6), 0.06 ms a 9 kg try sooner
@@ -113,9 +115,13 @@ class RefineConfig:
         if self.avoid_check_every < 1 or self.avoid_state_stride < 1:
             raise ValueError(f"avoid_check_every and avoid_state_stride must be >= 1, got {self.avoid_check_every}, "
                              f"{self.avoid_state_stride}")
-        if self.time_optimal_samples < 4 or self.time_optimal_gridpoints < 3:
-            raise ValueError(f"time_optimal_samples must be >= 4 and time_optimal_gridpoints >= 3, got "
-                             f"{self.time_optimal_samples}, {self.time_optimal_gridpoints}")
+        if (min(self.time_optimal_samples, self.time_optimal_retry_samples) < 4
+                or min(self.time_optimal_gridpoints, self.time_optimal_retry_gridpoints) < 3
+                or not 0 <= self.time_optimal_retry_below <= 1):
+            raise ValueError("time_optimal_samples and time_optimal_retry_samples must be >= 4, the gridpoints >= 3 "
+                             f"and time_optimal_retry_below in [0, 1], got {self.time_optimal_samples}, "
+                             f"{self.time_optimal_retry_samples}, {self.time_optimal_gridpoints}, "
+                             f"{self.time_optimal_retry_gridpoints}, {self.time_optimal_retry_below}")
         if not self.execution_margin >= 1.0:
             raise ValueError(f"execution_margin must be >= 1, got {self.execution_margin}")
         if not 0 < self.repair_limit_scale <= self.repair_fallback_scale <= 1:

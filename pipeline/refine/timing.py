@@ -50,11 +50,23 @@ def optimal_timing(task: Task, q, duration: float, dynamics: PayloadDynamics,
 
 
 def time_optimal_path_timing(task: Task, q, dynamics: PayloadDynamics, config: RefineConfig) -> Trajectory | None:
-    """`pipeline.refine.time_optimal.time_optimal_trajectory` of the path q (N, 7) with the refinement's
-    settings (`config.limit_scale`, `time_optimal_samples`, `time_optimal_gridpoints`; imported here,
-    only for this timing), or None."""
-    from pipeline.refine.time_optimal import TimeOptimalConfig, time_optimal_trajectory
+    """`pipeline.refine.time_optimal.time_optimal_timing` of the path q (N, 7) with the refinement's
+    settings (`config.limit_scale`, `time_optimal_samples` (at least N), `time_optimal_gridpoints`; imported
+    here, only for this timing); where it finds none, or backs the limit scale off below
+    `time_optimal_retry_below` x `limit_scale`, again on `time_optimal_retry_samples` and
+    `time_optimal_retry_gridpoints`, the shorter kept. None when neither finds a timing."""
+    from pipeline.refine.time_optimal import TimeOptimalConfig, time_optimal_timing
 
-    return time_optimal_trajectory(task, q, dynamics, samples=max(len(q), config.time_optimal_samples),
-                                   limit_scale=config.limit_scale,
-                                   config=TimeOptimalConfig(gridpoints=config.time_optimal_gridpoints))
+    def timed(samples: int, gridpoints: int):
+        return time_optimal_timing(task, q, dynamics, samples=max(len(q), samples), limit_scale=config.limit_scale,
+                                   config=TimeOptimalConfig(gridpoints=gridpoints))
+
+    first = timed(config.time_optimal_samples, config.time_optimal_gridpoints)
+    if first.trajectory is not None and first.limit_scale >= config.time_optimal_retry_below * config.limit_scale:
+        return first.trajectory
+    if config.time_optimal_retry_below <= 0:
+        return first.trajectory
+    retry = timed(config.time_optimal_retry_samples, config.time_optimal_retry_gridpoints).trajectory
+    if first.trajectory is None or (retry is not None and retry.t[-1] < first.trajectory.t[-1]):
+        return retry
+    return first.trajectory
