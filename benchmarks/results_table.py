@@ -3,6 +3,7 @@
     python benchmarks/results_table.py [--tabletop reports/metrics.json]
                                        [--tabletop-detail reports/eval/metrics.json]
                                        [--mbm reports/mbm/metrics.json]
+                                       [--motion-time reports/motion_time.json]
                                        [--methods M [M ...]]
 
 Prints one markdown block per benchmark (a table, rows = methods, columns = payloads), each cell
@@ -21,6 +22,10 @@ Sources, as the evaluation writes them:
 * `--mbm`: `supernominal evaluate --section evaluate_mbm`'s summary, `metrics.all.<method>.<payload>kg`
   with `tasks`, `success_rate`, `plan_time_success_median_s`, `duration_success_median_s`,
   `plan_execute_success_median_s`, and `metrics.all._all_methods` (union and static bound) when present.
+* `--motion-time`: `benchmarks/motion_time.py`'s report, `methods.<method>.all` with `tasks`, `success`,
+  `executable_rate_of_valid`, `plan_time_success_median_s`, `duration_success_median_s`,
+  `plan_execute_success_median_s`, and `methods.diffusion-time-optimal.paired.<reference>` (its ratios
+  to each reference on the tasks both solve) when present; every method of the file is listed.
 
 A required key that is missing is reported with the file and the key path and the script exits 2;
 a statistic that is null (no successful plan) prints as "-". Only the methods present in a file are
@@ -266,8 +271,53 @@ def render(block: Block) -> str:
     return "\n".join(lines)
 
 
+MOTION_TIME_LABELS = {  # benchmarks/motion_time.py's method names, as the table says them
+    "diffusion-time-optimal": "diffusion-ddim, time-optimal timing of the shortcut path (the default)",
+    "diffusion-time-optimal-no-shortcut": "diffusion-ddim, time-optimal timing without shortcuts",
+    "diffusion-uniform": "diffusion-ddim, uniform timing",
+}
+MOTION_TIME_REFERENCE = "diffusion-time-optimal"
+
+
+def motion_time_block(path: Path) -> str:
+    """The motion-time report as a markdown table: a row per method (solved, executable, median plan
+    time, duration, plan + execute over its successes), then the default's ratios on shared tasks."""
+    data = load_json(path)
+    methods = require(data, ("methods",), path)
+    n = len(data.get("payloads_kg", [])) * int(data.get("n_tasks", 0))
+    lines = [f"**Motion time on the tabletop, side by side in one run** (`{data.get('command', path)}`: "
+             f"{data.get('n_tasks', '?')} tasks of `{data.get('tasks', '?')}` x "
+             f"{' / '.join(f'{m:g}' for m in data.get('payloads_kg', []))} kg, {data.get('budget_s', '?')} s budget, "
+             f"network `{data.get('checkpoint', '?')}`). Medians over each method's successes; executable = SPEC 8 "
+             "rate of its valid rows.", "",
+             f"| method | solved{f' of {n}' if n else ''} | executable | plan time | duration | plan + execute |",
+             "|---|---|---|---|---|---|"]
+    for name in methods:
+        keys = ("methods", name, "all")
+        part = require(data, keys, path)
+        solved = require(part, ("success",), path)
+        rate = number(part.get("executable_rate_of_valid"), keys + ("executable_rate_of_valid",), path)
+        lines.append(f"| {MOTION_TIME_LABELS.get(name, name)} | {solved} | {percent(rate)} | "
+                     + " | ".join(seconds(number(part.get(k), keys + (k,), path)) for k in (
+                         "plan_time_success_median_s", "duration_success_median_s", "plan_execute_success_median_s"))
+                     + " |")
+    paired = methods.get(MOTION_TIME_REFERENCE, {}).get("paired", {})
+    lines.append("")
+    for ref, pair in paired.items():
+        keys = ("methods", MOTION_TIME_REFERENCE, "paired", ref)
+        ratio = {k: number(pair.get(f"{k}_s_median_ratio"), keys + (f"{k}_s_median_ratio",), path)
+                 for k in ("duration", "plan_time", "plan_execute")}
+        lines.append(f"On the {pair.get('both_solved', '?')} tasks that the default and `{ref}` both solve: median "
+                     f"duration {ratio['duration']:.2f}x, plan time {ratio['plan_time']:.2f}x, plan + execute "
+                     f"{ratio['plan_execute']:.2f}x `{ref}`'s." if None not in ratio.values() else
+                     f"`{ref}`: no task that both solve.")
+    lines.append("")
+    lines.append(provenance(path, {**data, "date_utc": data.get("date")}))  # the benchmark writes `date`
+    return "\n".join(lines)
+
+
 def results_table(tabletop: Path | None, tabletop_detail: Path | None, mbm: Path | None,
-                  methods: tuple[str, ...] = MAIN_METHODS) -> str:
+                  methods: tuple[str, ...] = MAIN_METHODS, motion_time: Path | None = None) -> str:
     """The markdown text of the results: one block per given source."""
     blocks = []
     if tabletop is not None:
@@ -277,7 +327,10 @@ def results_table(tabletop: Path | None, tabletop_detail: Path | None, mbm: Path
     header = ("Each cell: success rate / median plan time / median duration / median plan + execute "
               "(medians over the successful plans; plan time includes validation). "
               "Made by `python benchmarks/results_table.py`.")
-    return "\n\n".join([header] + [render(b) for b in blocks]) + "\n"
+    texts = [header] + [render(b) for b in blocks]
+    if motion_time is not None:
+        texts.append(motion_time_block(motion_time))
+    return "\n\n".join(texts) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -288,7 +341,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="the same run's full summary (default reports/eval/metrics.json)")
     ap.add_argument("--mbm", type=Path, default=Path("reports/mbm/metrics.json"),
                     help="MotionBenchMaker summary (default reports/mbm/metrics.json)")
+    ap.add_argument("--motion-time", type=Path, default=Path("reports/motion_time.json"),
+                    help="benchmarks/motion_time.py's report (default reports/motion_time.json)")
     ap.add_argument("--no-tabletop", action="store_true", help="leave the tabletop block out")
+    ap.add_argument("--no-motion-time", action="store_true", help="leave the motion-time block out")
     ap.add_argument("--no-mbm", action="store_true", help="leave the MotionBenchMaker block out")
     ap.add_argument("--methods", nargs="+", default=list(MAIN_METHODS),
                     help="methods to list, in this order, where present (default: the main methods)")
@@ -296,7 +352,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         text = results_table(None if args.no_tabletop else args.tabletop,
                              None if args.no_tabletop else args.tabletop_detail,
-                             None if args.no_mbm else args.mbm, tuple(args.methods))
+                             None if args.no_mbm else args.mbm, tuple(args.methods),
+                             None if args.no_motion_time else args.motion_time)
     except InputError as e:
         print(f"results_table: {e}", file=sys.stderr)
         return 2

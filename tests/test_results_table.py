@@ -152,3 +152,33 @@ def test_wrong_types_and_unreadable_files_are_refused(tmp_path):
         rt.results_table(None, None, tmp_path / "broken.json")
     with pytest.raises(rt.InputError, match="none of the methods"):
         rt.results_table(_write(tmp_path, "t2.json", HEADLINE), None, None, ("ompl-refine",))
+
+
+def _motion_entry(tasks, success, rate, plan, duration, plan_execute):
+    return {"tasks": tasks, "success": success, "executable_rate_of_valid": rate, "plan_time_success_median_s": plan,
+            "duration_success_median_s": duration, "plan_execute_success_median_s": plan_execute}
+
+
+MOTION = {"command": "python benchmarks/motion_time.py --n 4", "git_commit": "89abcdef0123", "date": "2030-01-02T03:04:05",
+          "tasks": "tasks.json", "n_tasks": 4, "payloads_kg": [3.0, 6.0], "budget_s": 2.0, "checkpoint": "m.pt",
+          "methods": {
+              "diffusion-time-optimal": {"all": _motion_entry(8, 6, 1.0, 0.0125, 0.75, 0.8125),
+                                         "paired": {"toppra-torque-jerk": {
+                                             "both_solved": 5, "duration_s_median_ratio": 0.875,
+                                             "plan_time_s_median_ratio": 0.25, "plan_execute_s_median_ratio": 0.625}}},
+              "toppra-torque-jerk": {"all": _motion_entry(8, 5, 0.5, 0.05, 1.5, None)}}}
+
+
+def test_the_motion_time_block_lists_every_method_and_the_defaults_ratios(tmp_path):
+    text = rt.results_table(None, None, None, motion_time=_write(tmp_path, "motion.json", MOTION))
+    rows = _rows(text)
+    assert rows[rt.MOTION_TIME_LABELS["diffusion-time-optimal"]] == [["6", "100%", "12 ms", "750 ms", "812 ms"]]
+    assert rows["toppra-torque-jerk"] == [["5", "50%", "50 ms", "1.50 s", "-"]]
+    assert "| solved of 8 |" in text and "`python benchmarks/motion_time.py --n 4`" in text
+    assert ("On the 5 tasks that the default and `toppra-torque-jerk` both solve: median duration 0.88x, plan time "
+            "0.25x, plan + execute 0.62x") in text
+    assert "git_commit `89abcdef0123`" in text and "date_utc `2030-01-02T03:04:05`" in text
+    broken = {**MOTION, "methods": {"toppra-torque-jerk": {"all": {"tasks": 8}}}}
+    result = subprocess.run([sys.executable, str(SCRIPT), "--no-tabletop", "--no-mbm", "--motion-time",
+                             str(_write(tmp_path, "broken.json", broken))], capture_output=True, text=True)
+    assert result.returncode == 2 and "broken.json" in result.stderr and "success" in result.stderr
