@@ -4,7 +4,7 @@
                                        [--tabletop-detail reports/eval/metrics.json]
                                        [--mbm reports/mbm/metrics.json]
                                        [--motion-time reports/motion_time.json]
-                                       [--methods M [M ...]]
+                                       [--methods M [M ...]] [--readme README.md]
 
 Prints one markdown block per benchmark (a table, rows = methods, columns = payloads), each cell
 "success rate / median plan time / median duration / median plan + execute", the medians over the
@@ -26,6 +26,9 @@ Sources, as the evaluation writes them:
   `executable_rate_of_valid`, `plan_time_success_median_s`, `duration_success_median_s`,
   `plan_execute_success_median_s`, and `methods.diffusion-time-optimal.paired.<reference>` (its ratios
   to each reference on the tasks both solve) when present; every method of the file is listed.
+
+With `--readme FILE`, the text replaces what stands between the file's `<!--RESULTS-->` and
+`<!--/RESULTS-->` lines (written atomically) instead of being printed.
 
 A required key that is missing is reported with the file and the key path and the script exits 2;
 a statistic that is null (no successful plan) prints as "-". Only the methods present in a file are
@@ -346,6 +349,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-tabletop", action="store_true", help="leave the tabletop block out")
     ap.add_argument("--no-motion-time", action="store_true", help="leave the motion-time block out")
     ap.add_argument("--no-mbm", action="store_true", help="leave the MotionBenchMaker block out")
+    ap.add_argument("--readme", type=Path, help="write the text between this file's RESULTS markers instead of printing it")
     ap.add_argument("--methods", nargs="+", default=list(MAIN_METHODS),
                     help="methods to list, in this order, where present (default: the main methods)")
     args = ap.parse_args(argv)
@@ -354,11 +358,40 @@ def main(argv: list[str] | None = None) -> int:
                              None if args.no_tabletop else args.tabletop_detail,
                              None if args.no_mbm else args.mbm, tuple(args.methods),
                              None if args.no_motion_time else args.motion_time)
+        if args.readme is not None:
+            write_between_markers(args.readme, text)
+            return 0
     except InputError as e:
         print(f"results_table: {e}", file=sys.stderr)
         return 2
     sys.stdout.write(text)
     return 0
+
+
+BEGIN, END = "<!--RESULTS-->", "<!--/RESULTS-->"
+
+
+def write_between_markers(path: Path, text: str) -> None:
+    """Replace the lines between `path`'s BEGIN and END marker lines by `text` (atomically), or an
+    InputError naming the file when it cannot be read or lacks the markers."""
+    import os
+    import tempfile
+
+    try:
+        doc = path.read_text()
+    except OSError as e:
+        raise InputError(f"{path}: cannot read it ({e.strerror or e})") from None
+    lines = doc.splitlines(keepends=True)
+    try:
+        begin = next(i for i, line in enumerate(lines) if line.strip() == BEGIN)
+        end = next(i for i in range(begin + 1, len(lines)) if lines[i].strip() == END)
+    except StopIteration:
+        raise InputError(f"{path}: no {BEGIN} line followed by a {END} line") from None
+    new = "".join(lines[: begin + 1]) + text + "".join(lines[end:])
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "w") as f:
+        f.write(new)
+    os.replace(tmp, path)
 
 
 if __name__ == "__main__":

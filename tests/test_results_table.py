@@ -182,3 +182,17 @@ def test_the_motion_time_block_lists_every_method_and_the_defaults_ratios(tmp_pa
     result = subprocess.run([sys.executable, str(SCRIPT), "--no-tabletop", "--no-mbm", "--motion-time",
                              str(_write(tmp_path, "broken.json", broken))], capture_output=True, text=True)
     assert result.returncode == 2 and "broken.json" in result.stderr and "success" in result.stderr
+
+
+def test_readme_gets_the_text_between_its_markers_and_a_file_without_them_exits_2(tmp_path, sources):
+    headline, detail, mbm = sources
+    readme = tmp_path / "README.md"
+    readme.write_text("# title\n\nbefore\n<!--RESULTS-->\nold table\n<!--/RESULTS-->\nafter\n")
+    args = ["--tabletop", str(headline), "--tabletop-detail", str(detail), "--mbm", str(mbm), "--no-motion-time"]
+    assert subprocess.run([sys.executable, str(SCRIPT), *args, "--readme", str(readme)]).returncode == 0
+    printed = subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True).stdout
+    assert readme.read_text() == "# title\n\nbefore\n<!--RESULTS-->\n" + printed + "<!--/RESULTS-->\nafter\n"
+    plain = tmp_path / "plain.md"
+    plain.write_text("no markers\n")
+    result = subprocess.run([sys.executable, str(SCRIPT), *args, "--readme", str(plain)], capture_output=True, text=True)
+    assert result.returncode == 2 and "plain.md" in result.stderr and plain.read_text() == "no markers\n"
