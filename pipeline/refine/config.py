@@ -72,8 +72,8 @@ class RefineConfig:
     # (0 = never): denser, the 1 kHz stream's quintics between samples follow the smoothed motion and the
     # grid misses less of a winding path's curvature, so the timing backs off less. On the accepted
     # candidates of 42 held-out procedural tasks at 5 / 7 kg, 256 samples on 240 points timed the same paths
-    # in a median 1.45 s (mean 1.82 s) against 1.57 s (2.52 s) on 64 on 80, never longer; always dense, it
-    # cost the tabletop plans a third more time (reports/time_optimal_density_*.json)
+    # in a median 1.45 s (mean 1.82 s) against 1.57 s (2.52 s) on 64 on 80, never longer; always dense, the
+    # tabletop's median plan time was 26 ms against 17 ms (reports/time_optimal_density_*.json)
     time_optimal_retry_samples: int = 256
     time_optimal_retry_gridpoints: int = 240
     limit_scale: float = 0.995  # fraction of the limits the time scaling aims at
