@@ -143,10 +143,10 @@ def _code_and_models_digest(models: str) -> str:
 
     import pipeline
 
+    package, model_dir = Path(pipeline.__file__).resolve().parent, Path(models)
     h = hashlib.sha256()
-    for root in (Path(pipeline.__file__).resolve().parent, Path(models)):
-        files = sorted(f for f in root.rglob("*") if f.is_file() and (root.name != "pipeline" or f.suffix == ".py"))
-        for f in files:
+    for root, files in ((package, package.rglob("*.py")), (model_dir, model_dir.rglob("*"))):
+        for f in sorted(f for f in files if f.is_file()):
             h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
     return h.hexdigest()
 
@@ -200,11 +200,12 @@ def _run_jobs(jobs, workers: int, desc: str, cache_dir: Path, resume: bool,
     from pipeline.planners import rows_table
     from pipeline.shards import write_table_atomic
 
+    fingerprints = {job[0]: job_fingerprint(job) for job in jobs}
     out, todo = [], []
     for job in jobs:
         path = _job_table(cache_dir, job[0])
         stamp = _fingerprint_path(path)
-        if resume and path.exists() and stamp.exists() and stamp.read_text().strip() == job_fingerprint(job):
+        if resume and path.exists() and stamp.exists() and stamp.read_text().strip() == fingerprints[job[0]]:
             rows = _read_rows(path)
             by_payload = {}
             for r in rows:
@@ -217,8 +218,6 @@ def _run_jobs(jobs, workers: int, desc: str, cache_dir: Path, resume: bool,
         todo.append(job)
     if not todo:
         return out
-
-    fingerprints = {job[0]: job_fingerprint(job) for job in todo}
 
     def keep(res):
         table = _job_table(cache_dir, res[0][0])

@@ -73,8 +73,8 @@ def repaired_profiles(task: Task, q, dq, ddq, dynamics: PayloadDynamics, config:
     q[rows], dq[rows], ddq[rows] = rederived(task, repair_static_torque(q[rows], task, tau[rows], dynamics, config, metric),
                                              config.profile_scales)
     if config.repair_fallback_scale > config.repair_limit_scale:
-        after = dynamics.static_torque(q[rows].reshape(-1, 7), task.payload_kg).reshape(q[rows].shape)
-        again = _over(after, config.repair_fallback_scale)
+        again = _over(dynamics.static_torque(q[rows].reshape(-1, 7), task.payload_kg).reshape(len(rows), *q.shape[1:]),
+                      config.repair_fallback_scale)
         if len(again):
             fallback = replace(config, repair_limit_scale=config.repair_fallback_scale)
             again_q, again_dq, again_ddq = repaired_profiles(task, *(b[again] for b in before), dynamics, fallback, metric)

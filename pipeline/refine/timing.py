@@ -62,9 +62,8 @@ def time_optimal_path_timing(task: Task, q, dynamics: PayloadDynamics, config: R
                                    config=TimeOptimalConfig(gridpoints=gridpoints))
 
     first = timed(config.time_optimal_samples, config.time_optimal_gridpoints)
-    if first.trajectory is not None and first.limit_scale >= config.time_optimal_retry_below * config.limit_scale:
-        return first.trajectory
-    if config.time_optimal_retry_below <= 0:
+    backed_off = first.trajectory is None or first.limit_scale < config.time_optimal_retry_below * config.limit_scale
+    if config.time_optimal_retry_below <= 0 or not backed_off:
         return first.trajectory
     retry = timed(config.time_optimal_retry_samples, config.time_optimal_retry_gridpoints).trajectory
     if first.trajectory is None or (retry is not None and retry.t[-1] < first.trajectory.t[-1]):
