@@ -374,8 +374,7 @@ BEGIN, END = "<!--RESULTS-->", "<!--/RESULTS-->"
 def write_between_markers(path: Path, text: str) -> None:
     """Replace the lines between `path`'s BEGIN and END marker lines by `text` (atomically), or an
     InputError naming the file when it cannot be read or lacks the markers."""
-    import os
-    import tempfile
+    from pipeline.core.tasks import write_atomic
 
     try:
         doc = path.read_text()
@@ -387,11 +386,7 @@ def write_between_markers(path: Path, text: str) -> None:
         end = next(i for i in range(begin + 1, len(lines)) if lines[i].strip() == END)
     except StopIteration:
         raise InputError(f"{path}: no {BEGIN} line followed by a {END} line") from None
-    new = "".join(lines[: begin + 1]) + text + "".join(lines[end:])
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        f.write(new)
-    os.replace(tmp, path)
+    write_atomic(path, ("".join(lines[: begin + 1]) + text + "".join(lines[end:])).encode())
 
 
 if __name__ == "__main__":

@@ -140,16 +140,15 @@ def summary(rows: list[dict]) -> dict:
 
 def paired(rows: list[dict], reference: list[dict]) -> dict:
     """Medians over the tasks that both a variant (`rows`) and the reference variant (`reference`, the
-    first one named; the same tasks in the same order) solve: duration and plan time, each as
-    [variant, reference]."""
-    both = [(r, ref) for r, ref in zip(rows, reference) if r["success"] and ref["success"]]
-    if not both:
+    first one named) solve (`pipeline.metrics.paired`): duration and plan time, each as [variant, reference]."""
+    from pipeline.metrics import paired as paired_medians
+
+    both = paired_medians(rows, reference)
+    if not both["both_solved"]:
         return {"both_solve": 0}
-    med = lambda values: round(float(np.median(values)), 3)
-    return {"both_solve": len(both),
-            "duration_median_s": [med([r["t"][-1] for r, _ in both]), med([ref["t"][-1] for _, ref in both])],
-            "plan_time_median_ms": [med([1e3 * r["plan_time_s"] for r, _ in both]),
-                                    med([1e3 * ref["plan_time_s"] for _, ref in both])]}
+    return {"both_solve": both["both_solved"],
+            "duration_median_s": [round(both[f"duration_s_median_{k}"], 3) for k in "ab"],
+            "plan_time_median_ms": [round(1e3 * both[f"plan_time_s_median_{k}"], 3) for k in "ab"]}
 
 
 def _git_commit() -> str:
