@@ -187,8 +187,10 @@ evaluate_mbm:
   metrics: reports/mbm/metrics.json
   models: models
   # one-hot: the default model (scene-conditioned where models/one-hot-scene.pt exists); @blind: the paper's
-  # scene-blind models/one-hot.pt; @random: the default pipeline around randomly initialized networks
+  # scene-blind models/one-hot.pt; @random: the default pipeline around randomly initialized networks;
+  # @guided, @no-avoidance, @no-escape: one part of the scene-aware inference changed (evaluate.ABLATIONS)
   methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@blind, diffusion-ddim/one-hot@random,
+            diffusion-ddim/one-hot@guided, diffusion-ddim/one-hot@no-avoidance, diffusion-ddim/one-hot@no-escape,
             toppra-torque, toppra-torque-jerk, ompl-refine]
   reference: diffusion-ddim/one-hot
   budget_s: 2.0

@@ -8,8 +8,8 @@ scenes: held-out tasks of the shelf, cage, bin, clutter and under-table families
 
 Tasks: `pipeline.task_sampler.sample_task(..., family=f)` from `numpy.random.default_rng(--seed)` (a seed
 other than the training data's), each at every payload. Variants (`VARIANTS`): the default planner;
-without the denoising's collision guidance (`guidance_beta = 0`); without the refiner's collision
-avoidance (`avoid_steps = 0`); without its escape moves for wedged ends (`escape_m = 0`); without
+without the denoising's collision guidance (`guidance_beta = 0`, the default), or with it at 0.05;
+without the refiner's collision avoidance (`avoid_steps = 0`); without its escape moves for wedged ends (`escape_m = 0`); without
 avoidance and escape; without all three; more seeds per batch (`candidates = 16`); the avoidance with
 a longer descent (`avoid_steps = 150`); the avoidance evaluating every state, or every fourth, each
 step (`avoid_state_stride` 1 or 4; the default 2); avoidance steps of 0.05 rad (`avoid_step_rad`;
@@ -50,6 +50,7 @@ ALLOWED_FAMILIES = FAMILIES + ("tabletop",)
 VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineConfig fields); "random_weights": seed
     "default": {},
     "no-guidance": {"guidance_beta": 0.0},
+    "guidance-0.05": {"guidance_beta": 0.05},
     "no-avoidance": {"avoid_steps": 0},
     "no-escape": {"escape_m": 0.0},
     "no-avoidance-no-escape": {"avoid_steps": 0, "escape_m": 0.0},

@@ -72,6 +72,11 @@ class EvalParams:
 
 DIFFUSION_VARIANTS = ("blind", "random")  # `<spec>@blind`: the scene-blind models/<encoding>.pt (the paper's
 # configuration); `<spec>@random`: the default networks with randomly initialized weights (what training adds)
+ABLATIONS = {  # `<spec>@<name>`: the default planner with one part of its scene-aware inference changed
+    "guided": {"guidance_beta": 0.05},  # the denoising's collision guidance on (off by default)
+    "no-avoidance": {"avoid_steps": 0},  # without the refiner's covariant collision avoidance
+    "no-escape": {"escape_m": 0.0},  # without its escape moves for wedged ends
+}
 
 
 def split_method(spec: str) -> tuple[str, str]:
@@ -84,12 +89,13 @@ def split_method(spec: str) -> tuple[str, str]:
 
 
 def method_variant(spec: str) -> str:
-    """'' or the `@variant` of a diffusion method spec (DIFFUSION_VARIANTS); ValueError for any other."""
+    """'' or the `@variant` of a diffusion method spec (DIFFUSION_VARIANTS, ABLATIONS); ValueError for any other."""
     base, sep, variant = spec.partition("@")
     if not sep:
         return ""
-    if not base.startswith("diffusion-") or variant not in DIFFUSION_VARIANTS:
-        raise ValueError(f"method {spec!r}: only diffusion methods take a variant, one of {list(DIFFUSION_VARIANTS)}")
+    known = list(DIFFUSION_VARIANTS) + list(ABLATIONS)
+    if not base.startswith("diffusion-") or variant not in known:
+        raise ValueError(f"method {spec!r}: only diffusion methods take a variant, one of {known}")
     return variant
 
 
@@ -116,7 +122,7 @@ def _job(args) -> list[tuple[str, float, list[dict]]]:
         base = enc.split("/")[0]
         ckpt = str(Path(p.models) / f"{base}.pt" if variant == "blind" else default_checkpoint(base, Path(p.models)))
     planner = make_planner(method, encoding=enc, checkpoint=ckpt, budget_s=p.budget_s, seed=p.seed + job_index,
-                           candidates=p.candidates, clearance_m=p.clearance_m)
+                           candidates=p.candidates, clearance_m=p.clearance_m, **ABLATIONS.get(variant, {}))
     if variant == "random":
         planner.randomize_weights(p.seed)
     if variant:

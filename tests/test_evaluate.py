@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
@@ -14,6 +15,8 @@ from pipeline.data.stages import DataParams
 from pipeline.evaluate import EvalParams, evaluate, file_token, split_method
 from pipeline.shards import read_matrix
 from pipeline.train import TrainConfig, train
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
 
 
 def test_split_method():
@@ -85,6 +88,26 @@ def test_method_specs_name_their_encoding_and_variant():
             method_variant(bad)
     with pytest.raises(ValueError, match="variant"):
         EvalParams.from_dict({"methods": ["diffusion-ddim/one-hot@nope"]})
+
+
+def test_each_ablation_variant_changes_its_own_part_of_the_planner_only():
+    from dataclasses import asdict
+
+    from pipeline.evaluate import ABLATIONS, method_variant
+    from pipeline.planners import make_planner
+
+    def settings(planner):
+        flat = asdict(planner.cfg)
+        flat.update(flat.pop("refine"))
+        flat.pop("profile_scales")
+        return flat
+
+    default = settings(make_planner("diffusion-ddim", checkpoint=str(MODELS / "one-hot.pt")))
+    for name, changes in ABLATIONS.items():
+        assert method_variant(f"diffusion-ddim/one-hot@{name}") == name
+        ablated = settings(make_planner("diffusion-ddim", checkpoint=str(MODELS / "one-hot.pt"), **changes))
+        differs = {k for k in default if ablated[k] != default[k]}
+        assert differs == set(changes), name
 
 
 def test_resume_reads_back_only_tables_planned_under_the_same_fingerprint(tmp_path):

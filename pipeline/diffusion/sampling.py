@@ -109,12 +109,15 @@ class SamplerConfig:
     first_batch: int = 1  # size of the first tries: single samples, at batch-1 latency (0 = skip them)
     first_tries: int = 2  # first tries before the batches: most tasks end here (the network's batch-1 pass
     # takes 1.3 ms, batch 2 4.2 ms: two sequential singles are the cheapest best-of-2)
-    guidance_beta: float = 0.05  # collision-guidance step on normalized positions
+    guidance_beta: float = 0.0  # collision-guidance step of the batches' denoising on normalized positions
+    # (0 = off). The guidance pushes single rows of a noise-like sample, which the projection then averages
+    # away (0.05 to 0.5 gave identical results): the refiner's covariant avoidance is what frees colliding
+    # candidates. Side by side at 0.05 and 0 (benchmarks/scene_inference.py, reports/guidance_*.json): 300
+    # held-out procedural scene tasks, 249 solved by each, median plan time over them 137 ms against 82 ms,
+    # median duration 1.59 s against 1.55 s; 120 tabletop tasks, the same 87 solved, at the same durations
     first_guidance: bool = False  # guide the first tries too (measured: no more valid first samples, 2.4 ms slower)
     guidance_margin_m: float = 0.02  # clearance the denoising's collision guidance asks for (the avoidance's
-    # is `refine.avoid_margin_m`). The guidance pushes single rows of a noise-like sample, which the
-    # projection then averages away (guidance_beta 0.05 to 0.5 gave identical results): the refiner's
-    # covariant avoidance is what frees colliding candidates
+    # is `refine.avoid_margin_m`)
     torque_beta: float = 0.0  # torque-guidance step (0 = off): pushes samples inside the torque limits
     torque_static_only: bool = True  # guide on the static (gravity + payload) torque only
     first_checkpoint: str = "auto"  # network of the first tries: "auto" = the checkpoint's sibling
