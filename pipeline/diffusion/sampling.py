@@ -112,9 +112,9 @@ class SamplerConfig:
     guidance_beta: float = 0.0  # collision-guidance step of the batches' denoising on normalized positions
     # (0 = off). The guidance pushes single rows of a noise-like sample, which the projection then averages
     # away (0.05 to 0.5 gave identical results): the refiner's covariant avoidance is what frees colliding
-    # candidates. Side by side at 0.05 and 0 (benchmarks/scene_inference.py, reports/guidance_*.json): 300
-    # held-out procedural scene tasks, 249 solved by each, median plan time over them 137 ms against 82 ms,
-    # median duration 1.59 s against 1.55 s; 120 tabletop tasks, the same 87 solved, at the same durations
+    # candidates. Side by side, off and at 0.05 (benchmarks/scene_inference.py, reports/guidance_*.json): 300
+    # held-out procedural scene tasks, 249 and 248 solved, median plan time on the 248 both solve 79 ms
+    # against 134 ms, median duration 1.55 s against 1.57 s; 120 tabletop tasks, the same 87, durations alike
     first_guidance: bool = False  # guide the first tries too (measured: no more valid first samples, 2.4 ms slower)
     guidance_margin_m: float = 0.02  # clearance the denoising's collision guidance asks for (the avoidance's
     # is `refine.avoid_margin_m`)
