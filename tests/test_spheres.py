@@ -13,16 +13,16 @@ import torch
 
 from pipeline.core.robot import load_panda
 from pipeline.core.scene import BASE_LINK_PREFIX, Box, CollisionScene
-from pipeline.core.spheres import (SPHERES_PER_LINK, TorchPanda, boxes_tensor, collision_cost,
+from pipeline.core.spheres import (FEW_BOXES, SPHERES_PER_LINK, TorchPanda, boxes_tensor, collision_cost,
                                    collision_cost_and_grad, sphere_model)
 
 
-def random_boxes(rng: np.random.Generator, n: int) -> list[Box]:
-    """n boxes of 4 to 24 cm sides, randomly turned, where the arm reaches."""
+def random_boxes(rng: np.random.Generator, n: int, half_extents=(0.02, 0.12)) -> list[Box]:
+    """n boxes of 4 to 24 cm sides (by default), randomly turned, where the arm reaches."""
     boxes = []
     for _ in range(n):
         quat = rng.normal(size=4)
-        boxes.append(Box(tuple(rng.uniform([-0.6, -0.6, 0.0], [0.6, 0.6, 1.0])), tuple(rng.uniform(0.02, 0.12, 3)),
+        boxes.append(Box(tuple(rng.uniform([-0.6, -0.6, 0.0], [0.6, 0.6, 1.0])), tuple(rng.uniform(*half_extents, 3)),
                          tuple(quat / np.linalg.norm(quat))))
     return boxes
 
@@ -141,15 +141,17 @@ def test_sphere_distance_is_a_lower_bound_of_the_exact_distance():
     assert slack >= 0.0, f"a sphere distance exceeds coal's by {-slack * 1000:.3f} mm"
 
 
-def test_closed_form_gradient_equals_autograd_of_the_cost():
+@pytest.mark.parametrize("n_boxes, half_extents", [(5, (0.02, 0.12)), (FEW_BOXES + 8, (0.005, 0.02))])
+def test_closed_form_gradient_equals_autograd_of_the_cost(n_boxes, half_extents):
     """`collision_cost_and_grad` (the avoidance's and the guidance's closed form over the near
     (sphere, box) pairs) gives `collision_cost` and its autograd gradient, in float64, on 6 batches of
-    paths through 5 random boxes: paths in contact and paths clear of every box alike."""
+    paths through random boxes, few (every sphere tested against them) and more than FEW_BOXES (the
+    pairs' bounding spheres tested first): paths in contact and paths clear of every box alike."""
     rng = np.random.default_rng(23)
     panda_t = TorchPanda(torch.float64)
     in_contact = 0
     for _ in range(6):
-        boxes = boxes_tensor(random_boxes(rng, 5), torch.float64)
+        boxes = boxes_tensor(random_boxes(rng, n_boxes, half_extents), torch.float64)
         q = torch.tensor(self_free_configurations(rng, 200)[:12 * 2].reshape(12, 2, 7))
         x = q.clone().requires_grad_(True)
         cost = collision_cost(panda_t, x, boxes, 0.03)

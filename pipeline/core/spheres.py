@@ -186,6 +186,22 @@ def _within_reach(panda_t: TorchPanda, flat: torch.Tensor, boxes, margin: float)
     return torch.cdist(flat, centers) - halves.norm(dim=-1) - radius.unsqueeze(-1) < margin
 
 
+FEW_BOXES = 32  # up to this many boxes near the spheres' bounds, `collision_cost_and_grad` tests every
+# sphere against each: on 16 paths x 32 states of the shelf, cage and clutter families, 0.75-0.86x the time of
+# testing each (sphere, box) pair's bounding spheres first; on 300 small boxes around the arm, that test
+# first is 1.6-2.7x faster
+
+
+def _boxes_near(panda_t: TorchPanda, flat: torch.Tensor, boxes, margin: float) -> torch.Tensor:
+    """Indices of the boxes whose bounding sphere comes within `margin` of the axis-aligned bounds of
+    the sphere centers flat (P, 3) grown by the largest sphere radius: the others add exactly 0."""
+    centers, halves, _ = boxes
+    grow = float(panda_t.sphere_radius.max()) + margin
+    lo, hi = flat.amin(dim=0) - grow, flat.amax(dim=0) + grow
+    gap = torch.linalg.norm(torch.clamp(lo - centers, min=0.0) + torch.clamp(centers - hi, min=0.0), dim=-1)
+    return torch.nonzero(gap <= halves.norm(dim=-1)).flatten()
+
+
 def _box_frames(centers: torch.Tensor, rots: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(3, 3K) and (3K,) such that p @ frames - offsets = [R_k^T (p - c_k)]_k, every box in one product."""
     k = len(centers)
@@ -210,28 +226,33 @@ def collision_cost_and_grad(panda_t: TorchPanda, q: torch.Tensor, boxes,
     centers, halves, rots = boxes
     flat = pts.reshape(-1, 3)
     reach = panda_t.sphere_radius.repeat(flat.shape[0] // len(panda_t.sphere_radius)) + margin
-    maybe = _within_reach(panda_t, flat, boxes, margin)
-    near_box = torch.nonzero(maybe.any(dim=0)).flatten()
-    near_pt = torch.nonzero(maybe.any(dim=1)).flatten()
+    near_box = _boxes_near(panda_t, flat, boxes, margin)
+    if len(near_box) > FEW_BOXES:  # many boxes: only the (sphere, box) rectangle that some pair may reach
+        maybe = _within_reach(panda_t, flat, tuple(b[near_box] for b in boxes), margin)
+        near_box, near_pt = near_box[maybe.any(dim=0)], torch.nonzero(maybe.any(dim=1)).flatten()
+    else:  # few: every sphere against them (the per-sphere test would cost more than it saves)
+        near_pt = torch.arange(flat.shape[0])
     centers, halves, rots = centers[near_box], halves[near_box], rots[near_box]
     k = len(centers)
     frames, offsets = _box_frames(centers, rots)
-    local = (flat[near_pt] @ frames - offsets).view(-1, k, 3)  # (P', K', 3): R_k^T (p - c_k)
-    d = local.abs() - halves
+    # component-major (K', 3, P'): R_k^T (p - c_k), so that every operation below runs over contiguous rows
+    local = (frames.T @ flat[near_pt].T - offsets.unsqueeze(-1)).view(k, 3, -1)
+    d = local.abs() - halves.unsqueeze(-1)
     out = torch.clamp(d, min=0.0)
-    outside = torch.linalg.norm(out, dim=-1)
-    pen = torch.relu(reach[near_pt].unsqueeze(-1) - outside - torch.clamp(d.amax(dim=-1), max=0.0))  # (P', K')
-    per_point = torch.zeros(flat.shape[0], dtype=q.dtype).index_add_(0, near_pt, (pen**2).sum(-1))
+    outside = (out[:, 0] * out[:, 0] + out[:, 1] * out[:, 1] + out[:, 2] * out[:, 2]).sqrt()  # (K', P')
+    inside = torch.clamp(torch.maximum(torch.maximum(d[:, 0], d[:, 1]), d[:, 2]), max=0.0)
+    pen = torch.relu(reach[near_pt] - outside - inside)  # (K', P')
+    per_point = torch.zeros(flat.shape[0], dtype=q.dtype).index_add_(0, near_pt, (pen * pen).sum(0))
     cost = per_point.reshape(pts.shape[:-1]).sum(dim=(-1, -2))
-    jp, ik = torch.nonzero(pen, as_tuple=True)  # the penetrating pairs: the only ones with a gradient
-    local_c, d_c, out_c, outside_c = local[jp, ik], d[jp, ik], out[jp, ik], outside[jp, ik]
+    ik, jp = torch.nonzero(pen, as_tuple=True)  # the penetrating pairs: the only ones with a gradient
+    local_c, d_c, out_c, outside_c = local[ik, :, jp], d[ik, :, jp], out[ik, :, jp], outside[ik, jp]
     ip = near_pt[jp]
     # grad of the signed distance in the box's frame: outside, the unit vector from the box to the
     # point; inside, the outward normal of the nearest face
     g_local = torch.where((outside_c > 0).unsqueeze(-1), out_c / outside_c.clamp(min=1e-12).unsqueeze(-1),
                           torch.nn.functional.one_hot(d_c.argmax(dim=-1), 3).to(q.dtype)) * torch.sign(local_c)
     g_world = (rots.index_select(0, ik) * g_local.unsqueeze(-2)).sum(-1)  # R_k g_local
-    f = torch.zeros_like(flat).index_add_(0, ip, -2.0 * pen[jp, ik].unsqueeze(-1) * g_world).reshape(pts.shape)
+    f = torch.zeros_like(flat).index_add_(0, ip, -2.0 * pen[ik, jp].unsqueeze(-1) * g_world).reshape(pts.shape)
     joint = panda_t.sphere_joint
     torque = torch.linalg.cross(pts, f, dim=-1)
     per_joint_f = torch.zeros(*f.shape[:-2], 7, 3, dtype=q.dtype).index_add_(-2, joint, f)
