@@ -217,6 +217,16 @@ def test_malformed_input_is_not_executable(dynamics):
     assert "time" in check_executable(1.0, t[::-1], q, qd, qdd, dynamics=dynamics).reason
 
 
+def test_a_trajectory_longer_than_the_checked_stream_is_not_executable(dynamics):
+    from pipeline.core.execution import MAX_CHECKED_S
+
+    t, q, qd, qdd = bump(0, 0.0, 0.5, 3.0, np.linspace(0.0, 1.0, 9))
+    assert check_executable(1.0, t, q, qd, qdd, dynamics=dynamics).executable
+    r = 2.0 * MAX_CHECKED_S / t[-1]  # the same motion stretched beyond the limit: no stream is built
+    verdict = check_executable(1.0, t * r, q, qd / r, qdd / r**2, dynamics=dynamics)
+    assert not verdict.executable and f"longer than the {MAX_CHECKED_S:g} s" in verdict.reason
+
+
 def test_verdict_is_remembered_by_exact_bytes(dynamics):
     t, q, qd, qdd = bump(0, 0.0, 0.5, 3.0, np.linspace(0.0, 1.0, 7))
     first = check_executable(1.0, t, q, qd, qdd, dynamics=dynamics)

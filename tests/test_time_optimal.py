@@ -169,3 +169,26 @@ def test_a_path_near_the_static_torque_limit_is_timed(dynamics, validator):
     result = time_optimal_timing(task, q, dynamics, samples=len(q), limit_scale=0.995)
     assert result.trajectory is not None, result.failure
     _assert_valid_and_executable(task, result.trajectory, validator, dynamics)
+
+
+def test_a_path_whose_backed_off_limits_left_no_room_for_motion_is_timed(dynamics, validator):
+    """A path the diffusion planner's chain gave on an under-table task at 5 kg (tests/data): timed at
+    0.97 of the limits, the first timing broke an acceleration limit at 1 kHz and the backoff went to
+    0.77, where one gridpoint holds the payload at rest just under the scaled limit. With no room left
+    there for motion the profile crawled (2e7 s, refused by `max_duration_s` before its 1 kHz stream
+    is built); the motion's floor of the room keeps it a few seconds, valid and executable."""
+    import json
+    from pathlib import Path
+
+    from pipeline.core.tasks import parse_tasks
+
+    doc = json.loads((Path(__file__).parent / "data" / "crawl_path.json").read_text())
+    (task,) = parse_tasks(doc["tasks"])
+    q = np.asarray(doc["q"])
+    result = time_optimal_timing(task, q, dynamics, samples=len(q), limit_scale=0.97)
+    assert result.trajectory is not None, result.failure
+    assert result.trajectory.t[-1] < 5.0
+    _assert_valid_and_executable(task, result.trajectory, validator, dynamics)
+    crawl = time_optimal_timing(task, q, dynamics, samples=len(q), limit_scale=0.97,
+                                config=TimeOptimalConfig(motion_floor=0.0))
+    assert crawl.trajectory is None and "longer than max_duration_s" in crawl.failure

@@ -28,6 +28,9 @@ JERK_MAX = np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0]) 
 TORQUE_RATE_MAX = 1000.0  # Nm/s, libfranka's kMaxTorqueRate (reported, not required)
 LIMIT_ORDER = ("position", "velocity", "acceleration", "jerk", "torque")
 MEMO_SIZE = 64
+MAX_CHECKED_S = 600.0  # a trajectory longer than this is not checked and not executable: its stream alone
+# would hold over 600,000 commands (gigabytes of interpolation coefficients), and no motion of this arm's
+# tasks takes ten minutes
 _MEMO: OrderedDict = OrderedDict()
 _DEFAULT_DYNAMICS: list[PayloadDynamics] = []
 
@@ -181,6 +184,9 @@ def _check(payload_kg: float, t, q, qd, qdd, dynamics: PayloadDynamics, stream: 
     problem = _malformed(t, q, qd, qdd)
     if problem:
         return ExecutionVerdict(False, problem)
+    if stream is None and t[-1] > MAX_CHECKED_S:
+        return ExecutionVerdict(False, f"lasts {t[-1]:.4g} s, longer than the {MAX_CHECKED_S:g} s a 1 kHz "
+                                       "stream is checked for")
     s = reference_stream(t, q, qd, qdd) if stream is None else stream
     v, a, j = finite_differences(s.q)
     tau = dynamics.torque(s.q, s.qd, s.qdd, payload_kg)

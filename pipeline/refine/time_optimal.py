@@ -62,6 +62,11 @@ class TimeOptimalConfig:
         change keeps joint jerk below this fraction of libfranka's limits (its term q'(s) s''').
     friction_share: friction is bounded at each gridpoint at a speed where it takes at most this share
         of the torque room that rest leaves there.
+    motion_floor: where rest holds the payload just under the scaled limit, the motion keeps at least
+        this share of the scaled room that rest leaves under tau_max (without it the room for motion
+        there shrinks to nothing and the profile crawls: tests/data/crawl_path.json, backed off to
+        0.77 of the limits, took 2e7 s).
+    max_duration_s: a timing longer than this is refused, its 1 kHz stream never built.
     backoff: largest factor on the limit scale after a trajectory fails a limit check; smaller when
         the worst ratio to a limit (less `backoff_margin`) asks for it.
     attempts: timings tried (the first at `limit_scale`, then backed off) before giving up.
@@ -72,6 +77,8 @@ class TimeOptimalConfig:
     smoothing_widths: tuple[float, float] = (1.0, 1.0)
     jerk_fraction: float = 0.5
     friction_share: float = 0.5
+    motion_floor: float = 0.25
+    max_duration_s: float = 120.0
     backoff: float = 0.97
     backoff_margin: float = 0.01
     attempts: int = 8
@@ -87,6 +94,9 @@ class TimeOptimalConfig:
             raise ValueError(f"jerk_fraction must be in (0, 1], got {self.jerk_fraction}")
         if not 0 < self.friction_share < 1:
             raise ValueError(f"friction_share must be in (0, 1), got {self.friction_share}")
+        if not 0 <= self.motion_floor <= 1 or not self.max_duration_s > 0:
+            raise ValueError(f"motion_floor must be in [0, 1] and max_duration_s > 0, got {self.motion_floor}, "
+                             f"{self.max_duration_s}")
         if not 0 <= self.backoff_margin < 1:
             raise ValueError(f"backoff_margin must be in [0, 1), got {self.backoff_margin}")
         if not 0 < self.backoff < 1:
@@ -182,7 +192,8 @@ def _friction_speed_cap(coef: PathCoefficients, tau_lim: np.ndarray, share: floa
     return np.min(cap, axis=1)
 
 
-def _acceleration_bounds(coef: PathCoefficients, limit_scale: float, friction_share: float | None):
+def _acceleration_bounds(coef: PathCoefficients, limit_scale: float, friction_share: float | None,
+                         motion_floor: float = 0.0):
     """The constraints as u in [max_r (u_lo_r + d_r x), min_r (u_hi_r + d_r x)] per gridpoint: u_lo, d,
     u_hi (M, 2*7 rows: acceleration, torque), and the velocity limit x <= x_velocity (M,), which also holds the rows whose u-coefficient
     vanishes and the friction speed cap (none when `friction_share` is None); None when rest at either
@@ -190,10 +201,13 @@ def _acceleration_bounds(coef: PathCoefficients, limit_scale: float, friction_sh
     # the scale is a margin for motion; where rest alone needs more, motion gets that share of the room
     # rest leaves (so that a backed-off scale also slows the motion there, where the torque between
     # gridpoints and after the smoothing reaches the limit first), and where rest alone breaks the
-    # limit, the limit itself (the arm passes there only moving)
+    # limit, the limit itself (the arm passes there only moving); below the scaled limit, the motion keeps
+    # at least `motion_floor` of that share
     rest = np.abs(coef.c)
     room = np.maximum(TAU_MAX - rest, 0.0)
-    tau_lim = np.where(rest > limit_scale * TAU_MAX, np.minimum(rest + limit_scale * room, TAU_MAX), limit_scale * TAU_MAX)
+    motion = np.where(rest > limit_scale * TAU_MAX, limit_scale * room,
+                      np.maximum(limit_scale * TAU_MAX - rest, motion_floor * limit_scale * room))
+    tau_lim = np.minimum(rest + motion, TAU_MAX)
     if np.any(rest[[0, -1]] > TAU_MAX):
         return None  # the ends are at rest; inside, motion itself may carry the arm through
     speed_sq = np.min((limit_scale * QD_MAX) ** 2 / np.maximum(coef.dq**2, 1e-300), axis=1)
@@ -443,7 +457,7 @@ def time_optimal_timing(task: Task, q, dynamics: PayloadDynamics, *, samples: in
         # the friction speed cap keeps slow motion feasible where rest leaves little torque room; where
         # the path must instead pass such a point moving, the profile exists only without it
         for share in (config.friction_share, None):
-            bounds = _acceleration_bounds(coef, scale, share)
+            bounds = _acceleration_bounds(coef, scale, share, config.motion_floor)
             if bounds is None:
                 return TimeOptimalResult(None, "static torque above the limits along the path", scale, attempt)
             u_lo, d, u_hi = _step_rows(*bounds[:3], ds)
@@ -457,6 +471,9 @@ def time_optimal_timing(task: Task, q, dynamics: PayloadDynamics, *, samples: in
             return TimeOptimalResult(None, "no rest-to-rest profile within the limits", scale, attempt)
         traj = _trajectory(coef, *_smoothed_samples(profile, int(samples), config.smoothing_widths, min_width),
                            start, goal)
+        if not traj.t[-1] <= config.max_duration_s:
+            return TimeOptimalResult(None, f"timing of {traj.t[-1]:.4g} s, longer than max_duration_s "
+                                     f"{config.max_duration_s:g}", scale, attempt)
         verdict = validator.check(task, traj.t, traj.q, traj.qd, traj.qdd)
         if not verdict.valid and (verdict.condition in (1, 2, COLLISION_CONDITION) or "position" in verdict.reason):
             return TimeOptimalResult(None, f"SPEC 6.{verdict.condition}: {verdict.reason}", scale, attempt)
