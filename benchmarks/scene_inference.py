@@ -21,7 +21,7 @@ points (`time_optimal_samples`, `time_optimal_gridpoints`; by default 64 on 80, 
 where that backs off below 0.9 of the limit scale), or never (`time_optimal_retry_below = 0`); shortcuts
 at acceptance whose segments need only hold the payload within the whole limit (`shortcut_torque_scale =
 1`), densified to 0.1, 0.25 or 0.4 rad (`shortcut_spacing_rad`; the default 0.25), or none (`shortcut =
-False`); the same pipeline around random weights. With `--slower-than S`, a first pass plans every task
+False`); shortcuts without their corners cut (`corner_rounds = 0`; by default 2 passes); the same pipeline around random weights. With `--slower-than S`, a first pass plans every task
 with the default planner and keeps the tasks on which it took over S seconds (and whose endpoints hold
 the payload): the tasks where the avoidance runs, on which the variants are then compared; every variant
 plans a task before the next task (side by side, so that the machine's drift in speed falls on all of
@@ -66,6 +66,7 @@ VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineCon
     "shortcut-spacing-0.4": {"shortcut_spacing_rad": 0.4},
     "shortcut-spacing-0.25-torque-1": {"shortcut_spacing_rad": 0.25, "shortcut_torque_scale": 1.0},
     "no-shortcut": {"shortcut": False},
+    "no-corner-cuts": {"corner_rounds": 0},
     "avoid-step-0.05": {"avoid_step_rad": 0.05},
     "avoid-check-5": {"avoid_check_every": 5},
     "seeds-4": {"candidates": 4},

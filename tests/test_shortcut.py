@@ -14,7 +14,7 @@ from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator, first_collision
 from pipeline.planners.base import Trajectory
 from pipeline.refine import RefineConfig, Refiner
-from pipeline.refine.shortcut import SegmentCheck, shortcut_waypoints
+from pipeline.refine.shortcut import SegmentCheck, cut_corners, shortcut_waypoints
 from pipeline.task_sampler import TABLE
 
 READY = np.array([0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398])
@@ -83,3 +83,65 @@ def test_accept_returns_the_faster_shortcut_timing(validator):
     assert check_executable(task, fast.t, fast.q, fast.qd, fast.qdd, validator.dynamics).executable
     assert keeps_clearance(task.obstacles, fast.q).kept
     assert np.allclose(fast.q[[0, -1]], [task.start, task.goal], atol=1e-9)
+
+
+def test_cut_corners_keeps_the_ends_and_joins_only_feasible_cuts(validator):
+    """Around the post, one pass: the cut polyline starts and ends where the shortcut does, is shorter
+    in joint space, each of its points lies on a leg of the shortcut, and each segment that joins two
+    legs is one that the segment check passed."""
+    task = Task("post", READY.copy(), TURN.copy(), 3.0, [TABLE, POST])
+    s = np.linspace(0.0, 1.0, 64)[:, None]
+    q = READY + s * (TURN - READY) + np.sin(np.pi * s) * np.r_[0.0, -0.35, 0.0, 0.5, 0.0, -0.2, 0.0]
+    check = SegmentCheck(task, validator.dynamics, 0.01, 0.95)
+    waypoints = shortcut_waypoints(q, check)
+    passed = []
+    recording = lambda a, b: check(a, b) and (passed.append((a, b)) or True)
+    cut = cut_corners(waypoints, recording, rounds=1)
+    assert len(cut) > len(waypoints)
+    assert np.array_equal(cut[[0, -1]], waypoints[[0, -1]])
+    length = lambda w: np.linalg.norm(np.diff(w, axis=0), axis=1).sum()
+    assert length(cut) < length(waypoints)
+
+    def leg(x) -> int:  # the shortcut leg x lies on
+        for k, (a, b) in enumerate(zip(waypoints[:-1], waypoints[1:])):
+            t = np.dot(x - a, b - a) / np.dot(b - a, b - a)
+            if -1e-12 <= t <= 1 + 1e-12 and np.allclose(a + t * (b - a), x, atol=1e-9):
+                return k
+        raise AssertionError(f"{x} lies on no leg of the shortcut")
+
+    joins = [(a, b) for a, b in zip(cut[:-1], cut[1:]) if leg(a) != leg(b) and not
+             any(np.array_equal(a, w) or np.array_equal(b, w) for w in waypoints[1:-1])]
+    assert joins
+    for a, b in joins:
+        assert any(np.array_equal(a, p) and np.array_equal(b, r) for p, r in passed)
+
+
+def test_cut_corners_without_a_feasible_cut_is_the_polyline_itself(validator):
+    never = lambda a, b: False
+    w = np.vstack([READY, READY + 0.3 * np.eye(7)[0], TURN])
+    assert np.array_equal(cut_corners(w, never), w)
+
+
+def test_accept_around_a_post_is_faster_with_the_corners_cut(validator):
+    """The path over the post accepted with and without corner cuts: with them no slower (here faster),
+    SPEC 6 valid, executable at 1 kHz and keeping the clearance."""
+    task = Task("post", READY.copy(), TURN.copy(), 6.0, [TABLE, POST])
+    s = np.linspace(0.0, 1.0, 64)[:, None]
+    q = READY + s * (TURN - READY) + np.sin(np.pi * s) * np.r_[0.0, -0.35, 0.0, 0.5, 0.0, -0.2, 0.0]
+    cutting = Refiner(RefineConfig(timing="time-optimal"), validator.dynamics)
+    plain = Refiner(RefineConfig(timing="time-optimal", corner_rounds=0), validator.dynamics)
+    (candidate,) = cutting.refine(task, q[None])
+    assert isinstance(candidate, Trajectory), candidate
+    fast, slow = cutting.accept(task, candidate), plain.accept(task, candidate)
+    assert isinstance(fast, Trajectory) and isinstance(slow, Trajectory), (fast, slow)
+    assert fast.t[-1] < slow.t[-1]
+    assert validator.check(task, fast.t, fast.q, fast.qd, fast.qdd).valid
+    assert check_executable(task, fast.t, fast.q, fast.qd, fast.qdd, validator.dynamics).executable
+    assert keeps_clearance(task.obstacles, fast.q).kept
+
+
+def test_corner_settings_out_of_range_are_refused():
+    with pytest.raises(ValueError, match="corner"):
+        RefineConfig(corner_rounds=-1)
+    with pytest.raises(ValueError, match="corner"):
+        RefineConfig(corner_fractions=(0.6,))

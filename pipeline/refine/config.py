@@ -89,6 +89,9 @@ class RefineConfig:
     # timing fits its spline through it: a spline through the corners alone swings wide of the segments,
     # one through a dense polyline turns its corners tightly and the timing slows to a crawl there. On the
     # same 68 tasks: 0.1 rad solved 58, median duration 3.15 s; 0.25 59, 2.57 s; 0.4 57, 2.59 s
+    corner_rounds: int = 2  # passes of `shortcut.cut_corners` over the shortcut polyline (0 = none): where
+    # it cuts a corner, both polylines are timed and the faster one that passes acceptance is returned
+    corner_fractions: tuple[float, ...] = (0.5, 0.25)  # where on its legs a corner is cut, tried in order
     # -- acceptance (`executable.py`, `Refiner.accept`)
     require_executable: bool = True  # accept a SPEC 6 valid candidate only when it is also executable at
     # 1 kHz (SPEC 8, `core.execution.check_executable`); else slow it down uniformly and check again
@@ -129,6 +132,9 @@ class RefineConfig:
                              f"{self.repair_limit_scale}, {self.repair_fallback_scale}")
         if not 0 < self.limit_scale <= 1:
             raise ValueError(f"limit_scale must be in (0, 1], got {self.limit_scale}")
+        if self.corner_rounds < 0 or not all(0 < f <= 0.5 for f in self.corner_fractions):
+            raise ValueError("corner_rounds must be >= 0 and every corner fraction in (0, 0.5], got "
+                             f"{self.corner_rounds}, {self.corner_fractions}")
         if not (self.shortcut_margin_m >= 0 and 0 < self.shortcut_torque_scale <= 1 and self.shortcut_spacing_rad > 0):
             raise ValueError("shortcut_margin_m >= 0, shortcut_torque_scale in (0, 1] and shortcut_spacing_rad > 0 "
                              f"required, got {self.shortcut_margin_m}, {self.shortcut_torque_scale}, "

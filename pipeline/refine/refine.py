@@ -10,7 +10,8 @@ normalized time (positions, optionally with the sampler's own velocities and acc
    where the descent left them unable to hold the payload;
 4. the timing at the target payload (`timing.py`): uniform, or time-optimal (by default only for the
    candidate being accepted: the others are screened with the uniform timing), the accepted one first
-   along its shortcut path (`shortcut.py`: the farthest samples that straight, clear segments reach).
+   along its shortcut path (`shortcut.py`: the farthest samples that straight, clear segments reach,
+   and the same with its corners cut, the faster kept).
 
 `Refiner.accept` then decides on a candidate: SPEC 6 valid, keeping the planner's clearance from the
 obstacles (`pipeline.core.clearance`), and executable at 1 kHz (SPEC 8), slowed down uniformly where
@@ -40,7 +41,7 @@ from pipeline.refine.escape import escape_paths, retreats
 from pipeline.refine.executable import executable_candidate
 from pipeline.refine.limits import constrained_profiles
 from pipeline.refine.repair import repaired_profiles
-from pipeline.refine.shortcut import SegmentCheck, shortcut_waypoints
+from pipeline.refine.shortcut import SegmentCheck, cut_corners, shortcut_waypoints
 from pipeline.refine.timing import optimal_timing, time_optimal_path_timing, uniform_timing
 
 COLLISION_FAILURE = "SPEC 6.7: collision along the sampled path"
@@ -126,20 +127,32 @@ class Refiner:
 
     def _shortcut(self, task: Task, candidate: Trajectory, clearance_m: float) -> Trajectory | None:
         """The candidate's shortcut path (`shortcut.shortcut_waypoints`), densified and timed
-        time-optimally, when it has fewer waypoints, is faster, and passes what `accept` asks; else None."""
+        time-optimally, when it has fewer waypoints, is faster, and passes what `accept` asks; where
+        `shortcut.cut_corners` cuts its corners, the cut path is timed too and the faster of the two that
+        passes is returned; else None."""
         cfg = self.config
         check = SegmentCheck(task, self.dynamics, max(cfg.shortcut_margin_m, clearance_m), cfg.shortcut_torque_scale)
         waypoints = shortcut_waypoints(candidate.q, check)
         if len(waypoints) >= len(candidate.q):
             return None
-        path = densify(waypoints, cfg.shortcut_spacing_rad)
-        if len(path) < 4:  # the spline fit wants a few points: a straight shortcut split in thirds
-            path = np.linspace(waypoints[0], waypoints[-1], 4) if len(waypoints) == 2 else path
-        timed = time_optimal_path_timing(task, path, self.dynamics, cfg)
-        if timed is None or not timed.t[-1] < candidate.t[-1]:
-            return None
-        accepted = self._accepted(task, timed, clearance_m)
-        return None if isinstance(accepted, str) else accepted
+        polylines = [waypoints]
+        if cfg.corner_rounds and len(waypoints) > 2:
+            cut = cut_corners(waypoints, check, cfg.corner_fractions, cfg.corner_rounds)
+            if len(cut) > len(waypoints):
+                polylines.append(cut)
+        timings = []
+        for polyline in polylines:
+            path = densify(polyline, cfg.shortcut_spacing_rad)
+            if len(path) < 4:  # the spline fit wants a few points: a straight shortcut split in thirds
+                path = np.linspace(polyline[0], polyline[-1], 4) if len(polyline) == 2 else path
+            timed = time_optimal_path_timing(task, path, self.dynamics, cfg)
+            if timed is not None and timed.t[-1] < candidate.t[-1]:
+                timings.append(timed)
+        for timed in sorted(timings, key=lambda traj: traj.t[-1]):
+            accepted = self._accepted(task, timed, clearance_m)
+            if not isinstance(accepted, str):
+                return accepted
+        return None
 
     def _optimal_at_acceptance(self) -> bool:
         cfg = self.config

@@ -9,6 +9,13 @@ margin (`core.clearance.inflated_obstacles`, so the clearance promise survives t
 waypoints) and able to hold the payload at rest within a torque margin. The farthest such sample is
 found by bisection over the samples ahead (a heuristic: feasibility need not be monotone in the
 index; the original segments always are, so the result is never worse than the path).
+
+`cut_corners` then blunts the polyline's corners: the timing must slow down where the path turns, the
+more the tighter the turn, so a corner replaced by a feasible segment between two points on its legs
+is faster to pass. The segments are checked the same way (`SegmentCheck`); the feasibility of the
+sub-segments that the cuts leave of the legs is the legs' own (checked at the SPEC 6.7 spacing, a
+heuristic, as above). Nothing here decides validity: the timed trajectory is validated, its clearance
+and its execution checked, before a planner returns it.
 """
 
 from __future__ import annotations
@@ -60,3 +67,28 @@ def shortcut_waypoints(q: np.ndarray, feasible: SegmentCheck) -> np.ndarray:
         keep.append(lo)
         i = lo
     return q[keep]
+
+
+def cut_corners(waypoints: np.ndarray, feasible: SegmentCheck, fractions=(0.5, 0.25), rounds: int = 2) -> np.ndarray:
+    """The polyline through `waypoints` (K, 7) with its corners cut: each interior waypoint c, between
+    the point kept before it (a) and the next waypoint (b), is replaced by c + f (a - c) and c + f (b - c)
+    when the segment between those two is feasible, for the first f of `fractions` (each in (0, 0.5])
+    that makes it so, and kept where none does. Up to `rounds` passes, the next over the result of the
+    one before, stopping when a pass cuts nothing. The ends stay; with nothing cut, `waypoints` itself."""
+    w = np.asarray(waypoints, dtype=float)
+    for _ in range(int(rounds)):
+        out = [w[0]]
+        for c, b in zip(w[1:-1], w[2:]):
+            a = out[-1]
+            for f in fractions:
+                p, r = c + f * (a - c), c + f * (b - c)
+                if feasible(p, r):
+                    out += [p, r]
+                    break
+            else:
+                out.append(c)
+        out.append(w[-1])
+        if len(out) == len(w):
+            break
+        w = np.array(out)
+    return w
