@@ -17,9 +17,7 @@ numbers with the command, git commit and date to `--out` (atomically).
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -27,12 +25,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from _report import provenance  # benchmarks/_report.py, beside this script
 
-def _git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def _least_ms(fn, repeat: int) -> float:
@@ -108,9 +102,7 @@ def main(argv=None) -> int:
     print(f"autograd {summary['autograd_median_ms']} ms, closed form {summary['closed_form_median_ms']} ms "
           f"(median speedup {summary['speedup_median']}x); largest gradient difference "
           f"{summary['max_grad_abs_diff']:.2e} of {summary['max_grad_abs']:.2e}")
-    report = {"command": " ".join(["python", "benchmarks/avoidance_cost.py", *(argv if argv is not None else sys.argv[1:])]),
-              "git_commit": _git_commit(),
-              "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    report = {**provenance("avoidance_cost.py", argv),
               "family": args.family, "seed": args.seed, "paths": args.paths, "states": args.states,
               "margin_m": args.margin, "repeat": args.repeat, "summary": summary, "tasks": rows}
     write_atomic(Path(args.out), (json.dumps(report, indent=1) + "\n").encode())

@@ -24,6 +24,8 @@ import json
 
 import numpy as np
 
+from _report import provenance  # benchmarks/_report.py, beside this script
+
 
 def summary(rows) -> dict:
     ms = np.array([r["plan_time_s"] for r in rows]) * 1e3
@@ -59,7 +61,7 @@ def measure(planners: dict, tasks, validator, interleave: bool = False) -> dict:
 UNTRAINED = "untrained networks (weights N(0, 0.05^2)), same pipeline"
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--tasks", default="reports/eval/tasks.json")
     ap.add_argument("--n", type=int, default=50)
@@ -70,7 +72,7 @@ def main() -> None:
     ap.add_argument("--interleave", action="store_true",
                     help="run the planners task by task instead of one after the other (see measure)")
     ap.add_argument("--out", default=None, help="also write the JSON report here")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     import torch
 
     from pipeline.core.tasks import load_tasks
@@ -111,7 +113,7 @@ def main() -> None:
                 (args.checkpoint[0], SamplerConfig(first_checkpoint="")),
             UNTRAINED: (args.checkpoint[0], SamplerConfig()),
         })
-    report = {"tasks_file": args.tasks, "tasks": args.n, "checkpoints": args.checkpoint, "budget_s": args.budget,
+    report = {**provenance("latency.py", argv), "tasks_file": args.tasks, "tasks": args.n, "checkpoints": args.checkpoint, "budget_s": args.budget,
               "torch_threads": 1, "payloads": {}}
     for payload in args.payload:
         tasks = [t.with_payload(payload) for t in load_tasks(args.tasks)[: args.n]]
@@ -133,7 +135,9 @@ def main() -> None:
     if args.out:
         from pathlib import Path
 
-        Path(args.out).write_text(json.dumps(report, indent=1) + "\n")
+        from pipeline.core.tasks import write_atomic
+
+        write_atomic(Path(args.out), (json.dumps(report, indent=1) + "\n").encode())
 
 
 if __name__ == "__main__":

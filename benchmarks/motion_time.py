@@ -24,11 +24,11 @@ table and writes the numbers with the command, git commit and date to `--out` (a
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
-import subprocess
 import sys
 from pathlib import Path
+
+from _report import provenance  # benchmarks/_report.py, beside this script
 
 REFERENCES = ("toppra-torque-jerk", "toppra-torque")
 DIFFUSION_TIMINGS = {"diffusion-uniform": {"timing": "uniform"},
@@ -73,12 +73,6 @@ def summarize(rows: list[dict], tasks_by_id: dict) -> dict:
         out[f"{payload:g}kg"] = part
     return out
 
-
-def _git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def _ms(x) -> str:
@@ -146,8 +140,7 @@ def main(argv=None) -> int:
         rows_by_method[method] = plan_tasks(planner, tasks, progress=False)
         ok = sum(r["success"] for r in rows_by_method[method])
         print(f"{method}: {ok}/{len(tasks)}", file=sys.stderr, flush=True)
-    report = {"command": " ".join(["python", "benchmarks/motion_time.py", *(argv if argv is not None else sys.argv[1:])]),
-              "git_commit": _git_commit(), "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    report = {**provenance("motion_time.py", argv),
               "tasks": args.tasks, "n_tasks": len(base), "payloads_kg": args.payloads, "budget_s": args.budget,
               "checkpoint": args.checkpoint, "methods": {}}
     for method, rows in rows_by_method.items():

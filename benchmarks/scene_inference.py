@@ -36,14 +36,14 @@ never the third-party benchmark tasks.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from _report import provenance  # benchmarks/_report.py, beside this script
 
 FAMILIES = ("shelf", "cage", "bin", "clutter", "under")  # the default; "tabletop" may be named too
 ALLOWED_FAMILIES = FAMILIES + ("tabletop",)
@@ -153,12 +153,6 @@ def paired(rows: list[dict], reference: list[dict]) -> dict:
             "plan_time_median_ms": [round(1e3 * both[f"plan_time_s_median_{k}"], 3) for k in "ab"]}
 
 
-def _git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -194,8 +188,7 @@ def main(argv=None) -> int:
     print(f"{len(base)} tasks sampled in {time.perf_counter() - t0:.1f} s; network {checkpoint}", file=sys.stderr)
     tasks = [t.with_payload(p) for p in args.payloads for t in base]
     validator = Validator()
-    report = {"command": " ".join(["python", "benchmarks/scene_inference.py", *(argv if argv is not None else sys.argv[1:])]),
-              "git_commit": _git_commit(), "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    report = {**provenance("scene_inference.py", argv),
               "checkpoint": checkpoint, "task_seed": args.seed, "families": args.families, "per_family": args.per_family,
               "payloads_kg": args.payloads, "budget_s": args.budget, "variants": {}}
     print(f"{'variant':26s} {'all':>12s} " + " ".join(f"{f:>10s}" for f in args.families)

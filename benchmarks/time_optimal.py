@@ -28,9 +28,7 @@ Timings share the machine with other work: compare the methods within one run.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -49,6 +47,8 @@ from pipeline.planners.base import endpoint_payload_failure
 from pipeline.refine.time_optimal import time_optimal_timing
 from pipeline.task_sampler import FAMILIES, sample_tasks
 from pipeline.timeparam import TimingConfig, time_path
+
+from _report import provenance  # benchmarks/_report.py, beside this script
 
 METHODS = ("uniform", "toppra", "time-optimal", "time-optimal-64")
 
@@ -116,12 +116,6 @@ def _stats(values) -> dict:
         return {"n": 0, "median": None, "p90": None}
     return {"n": int(len(v)), "median": float(np.median(v)), "p90": float(np.percentile(v, 90))}
 
-
-def _git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def run(args) -> dict:
@@ -201,8 +195,7 @@ def run(args) -> dict:
     ratio = _stats(r["time-optimal_duration_s"] / r["uniform_duration_s"] for r in both)
     both_t = [r for r in rows if r["toppra_valid"] and r["time-optimal_valid"]]
     ratio_t = _stats(r["time-optimal_duration_s"] / r["toppra_duration_s"] for r in both_t)
-    return {"command": " ".join([Path(sys.argv[0]).as_posix()] + sys.argv[1:]), "git_commit": _git_commit(),
-            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    return {**provenance("time_optimal.py"),
             "settings": {"tasks": args.tasks, "seed": args.seed, "family": args.family, "source": args.source,
                          "payloads": args.payloads,
                          "limit_scale": args.limit_scale, "samples": args.samples, "repeat": args.repeat},
