@@ -27,7 +27,8 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/datagen.py
 
-# The shipped artifacts (models/, reports/eval, reports/eval-500, reports/mbm, reports/tracking) are the
+# The shipped artifacts (models/, reports/eval, reports/eval-500, reports/mbm, reports/tracking, reports/motion_time.json,
+# reports/latency/payloads.json) are the
 # stages of shipped/dvc.yaml: fetch what the remote holds, then recompute only what is out of date.
 shipped: $(STAMP)
 	. $(VENV)/bin/activate && (dvc pull shipped/dvc.yaml || true) && dvc repro shipped/dvc.yaml

@@ -331,3 +331,32 @@ stages:
     metrics:
       - reports/tracking/diffusion-ddim__one-hot.json:
           cache: false
+
+  # the latency and motion-time benchmarks: planners side by side in one process, on the evaluation's tasks
+  motion_time:
+    wdir: ..
+    cmd: python benchmarks/motion_time.py --tasks reports/eval/tasks.json --out reports/motion_time.json
+    deps:
+      - reports/eval/tasks.json
+      - models
+      - benchmarks/motion_time.py
+      - benchmarks/_report.py
+      - pipeline
+    metrics:
+      - reports/motion_time.json:
+          cache: false
+
+  latency:
+    wdir: ..
+    cmd: >-
+      python benchmarks/latency.py --tasks reports/eval/tasks.json --n 100 --payload 3 6 9
+      --out reports/latency/payloads.json
+    deps:
+      - reports/eval/tasks.json
+      - models
+      - benchmarks/latency.py
+      - benchmarks/_report.py
+      - pipeline
+    metrics:
+      - reports/latency/payloads.json:
+          cache: false
