@@ -113,7 +113,8 @@ def main(argv: list[str] | None = None) -> None:
                 (args.checkpoint[0], SamplerConfig(first_checkpoint="")),
             UNTRAINED: (args.checkpoint[0], SamplerConfig()),
         })
-    report = {**provenance("latency.py", argv), "tasks_file": args.tasks, "tasks": args.n, "checkpoints": args.checkpoint, "budget_s": args.budget,
+    report = {**provenance("latency.py", argv), "tasks_file": args.tasks, "tasks": args.n,
+              "checkpoints": args.checkpoint, "budget_s": args.budget,
               "torch_threads": 1, "payloads": {}}
     for payload in args.payload:
         tasks = [t.with_payload(payload) for t in load_tasks(args.tasks)[: args.n]]

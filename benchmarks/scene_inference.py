@@ -1,36 +1,38 @@
-"""What each part of the diffusion planner's scene-aware inference adds, on the project's own procedural
-scenes: held-out tasks of the shelf, cage, bin, clutter and under-table families, planned by variants of
-`diffusion-ddim` that switch one part at a time.
+"""What each part of the diffusion planner's scene-aware inference adds, on the project's own
+procedural scenes: held-out tasks of the shelf, cage, bin, clutter and under-table families, planned
+by variants of `diffusion-ddim` that switch one part at a time.
 
     python benchmarks/scene_inference.py [--per-family 20] [--families shelf cage bin clutter under]
         [--payloads 3 5 7] [--budget 2] [--seed 90210] [--checkpoint PATH] [--variants NAME ...]
         [--slower-than SECONDS] [--out reports/scene_inference.json]
 
 Tasks: `pipeline.task_sampler.sample_task(..., family=f)` from `numpy.random.default_rng(--seed)` (a
-seed other than the training data's), each at every payload. Variants (`VARIANTS`): the default planner;
-without the denoising's collision guidance (`guidance_beta = 0`, the default), or with it at 0.05;
-without the refiner's collision avoidance (`avoid_steps = 0`); without its escape moves for wedged ends
-(`escape_m = 0`); without avoidance and escape; without all three; more seeds per batch (`candidates =
-16`); the avoidance with a longer descent (`avoid_steps = 150`); the avoidance evaluating every state,
-or every fourth, each step (`avoid_state_stride` 1 or 4; the default 2); avoidance steps of 0.05 rad
-(`avoid_step_rad`; default 0.03); exact checks every 5 steps (`avoid_check_every`; default 10); batches
-of 4 candidates (`candidates`; default 8); the static-torque repair working above 0.95 or 0.985 of the
-limits (`repair_limit_scale`; default 0.9), or without its fallback to 0.985 where 0.9 cannot hold
-(`repair_fallback_scale = 0.9`); the time-optimal timing always on 256 output samples and 240 grid
-points (`time_optimal_samples`, `time_optimal_gridpoints`; by default 64 on 80, and 256 on 240 only
-where that backs off below 0.9 of the limit scale), or never (`time_optimal_retry_below = 0`); shortcuts
-at acceptance whose segments need only hold the payload within the whole limit (`shortcut_torque_scale =
-1`), densified to 0.1, 0.25 or 0.4 rad (`shortcut_spacing_rad`; the default 0.25), or none (`shortcut =
-False`); shortcuts without their corners cut (`corner_rounds = 0`; by default 2 passes); the same pipeline around random weights. With `--slower-than S`, a first pass plans every task
-with the default planner and keeps the tasks on which it took over S seconds (and whose endpoints hold
-the payload): the tasks where the avoidance runs, on which the variants are then compared; every variant
-plans a task before the next task (side by side, so that the machine's drift in speed falls on all of
-them alike), each with the validator's memos emptied first (`cold_memos`), as if it planned alone. The
-network is `--checkpoint` (default: `sampling.default_checkpoint`, the scene model when there is one).
-Prints success and median plan time per variant, family and payload, and writes them, with the medians
-of duration and plan time over the tasks that each variant and the first one named both solve, and with
-the command, git commit and date, to `--out` (atomically). Only these procedural scenes are used here,
-never the third-party benchmark tasks.
+seed other than the training data's), each at every payload. Variants (`VARIANTS`): the default
+planner; without the denoising's collision guidance (`guidance_beta = 0`, the default), or with it
+at 0.05; without the refiner's collision avoidance (`avoid_steps = 0`); without its escape moves for
+wedged ends (`escape_m = 0`); without avoidance and escape; without all three; more seeds per batch
+(`candidates = 16`); the avoidance with a longer descent (`avoid_steps = 150`); the avoidance
+evaluating every state, or every fourth, each step (`avoid_state_stride` 1 or 4; the default 2);
+avoidance steps of 0.05 rad (`avoid_step_rad`; default 0.03); exact checks every 5 steps
+(`avoid_check_every`; default 10); batches of 4 candidates (`candidates`; default 8); the
+static-torque repair working above 0.95 or 0.985 of the limits (`repair_limit_scale`; default 0.9),
+or without its fallback to 0.985 where 0.9 cannot hold (`repair_fallback_scale = 0.9`); the
+time-optimal timing always on 256 output samples and 240 grid points (`time_optimal_samples`,
+`time_optimal_gridpoints`; by default 64 on 80, and 256 on 240 only where that backs off below 0.9
+of the limit scale), or never (`time_optimal_retry_below = 0`); shortcuts at acceptance whose
+segments need only hold the payload within the whole limit (`shortcut_torque_scale = 1`), densified
+to 0.1, 0.25 or 0.4 rad (`shortcut_spacing_rad`; the default 0.25), or none (`shortcut = False`);
+shortcuts without their corners cut (`corner_rounds = 0`; by default 2 passes); the same pipeline
+around random weights. With `--slower-than S`, a first pass plans every task with the default
+planner and keeps the tasks on which it took over S seconds (and whose endpoints hold the payload):
+the tasks where the avoidance runs, on which the variants are then compared; every variant plans a
+task before the next task (side by side, so that the machine's drift in speed falls on all of them
+alike), each with the validator's memos emptied first (`cold_memos`), as if it planned alone. The
+network is `--checkpoint` (default: `sampling.default_checkpoint`, the scene model when there is
+one). Prints success and median plan time per variant, family and payload, and writes them, with the
+medians of duration and plan time over the tasks that each variant and the first one named both
+solve, and with the command, git commit and date, to `--out` (atomically). Only these procedural
+scenes are used here, never the third-party benchmark tasks.
 """
 
 from __future__ import annotations
