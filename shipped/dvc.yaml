@@ -215,11 +215,22 @@ stages:
       - reports/train/scene-one-hot-time-optimal-x0.csv:
           cache: false
 
+  # The evaluations depend on the shipped model files by name, not on the models/ folder, where the quick
+  # pipeline (`make repro`) writes models/repro/: training those must not make the shipped reports stale.
   evaluate_full:
     wdir: ..
     cmd: supernominal evaluate --params params.yaml --section evaluate_full
     deps:  # the section reports no label support (training_data ""): no training data needed
-      - models
+      - models/numeric.pt
+      - models/numeric-x0.pt
+      - models/one-hot.pt
+      - models/one-hot-x0.pt
+      - models/less-than.pt
+      - models/less-than-x0.pt
+      - models/supported-range.pt
+      - models/supported-range-x0.pt
+      - models/one-hot-scene.pt
+      - models/one-hot-scene-x0.pt
       - pipeline/cli.py
       - pipeline/params.py
       - pipeline/evaluate.py
@@ -255,7 +266,16 @@ stages:
     wdir: ..
     cmd: supernominal evaluate --params params.yaml --section evaluate_500
     deps:  # as evaluate_full's
-      - models
+      - models/numeric.pt
+      - models/numeric-x0.pt
+      - models/one-hot.pt
+      - models/one-hot-x0.pt
+      - models/less-than.pt
+      - models/less-than-x0.pt
+      - models/supported-range.pt
+      - models/supported-range-x0.pt
+      - models/one-hot-scene.pt
+      - models/one-hot-scene-x0.pt
       - pipeline/cli.py
       - pipeline/params.py
       - pipeline/evaluate.py
@@ -287,7 +307,16 @@ stages:
     cmd: supernominal evaluate --params params.yaml --section evaluate_mbm
     deps:
       - ../shared/benchmarks/mbm/mbm-dev-small.json
-      - models
+      - models/numeric.pt
+      - models/numeric-x0.pt
+      - models/one-hot.pt
+      - models/one-hot-x0.pt
+      - models/less-than.pt
+      - models/less-than-x0.pt
+      - models/supported-range.pt
+      - models/supported-range-x0.pt
+      - models/one-hot-scene.pt
+      - models/one-hot-scene-x0.pt
       - pipeline/cli.py
       - pipeline/params.py
       - pipeline/evaluate.py
@@ -338,7 +367,8 @@ stages:
     cmd: python benchmarks/motion_time.py --tasks reports/eval/tasks.json --out reports/motion_time.json
     deps:
       - reports/eval/tasks.json
-      - models
+      - models/one-hot.pt
+      - models/one-hot-x0.pt
       - benchmarks/motion_time.py
       - benchmarks/_report.py
       - pipeline
@@ -353,7 +383,8 @@ stages:
       --out reports/latency/payloads.json
     deps:
       - reports/eval/tasks.json
-      - models
+      - models/one-hot.pt
+      - models/one-hot-x0.pt
       - benchmarks/latency.py
       - benchmarks/_report.py
       - pipeline

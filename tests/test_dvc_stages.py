@@ -284,3 +284,13 @@ def test_stage_commands_name_their_folders():
         data_deps = {d for d in stage.deps if ROOT / PACKAGE not in d.parents}
         unnamed = {p for p in data_deps | set(stage.outs) if not any(p == f or f in p.parents for f in folders)}
         assert not unnamed, (name, sorted(map(str, unnamed)))
+
+
+def test_no_shipped_stage_depends_on_a_folder_the_quick_pipeline_writes_into():
+    """`make repro` must leave the shipped reports up to date: no dep of shipped/dvc.yaml is a folder
+    that holds an output of the quick pipeline (the models/ folder holds models/repro/, for one)."""
+    quick_outs = [o for s in STAGES.values() for o in s.outs]
+    for stage in SHIPPED.values():
+        for dep in stage.deps:
+            inside = [o for o in quick_outs if dep in o.parents]
+            assert not inside, f"{stage.label} depends on {dep}, which holds the quick pipeline's {inside}"
