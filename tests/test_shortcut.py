@@ -34,6 +34,12 @@ def wiggly(start: np.ndarray, goal: np.ndarray, n: int = 64, amplitude: float = 
     return start + s * (goal - start) + bump
 
 
+def over_the_post(n: int = 64) -> np.ndarray:
+    """The turn from READY to TURN with the arm lifted over POST on the way (zero lift at both ends)."""
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    return READY + s * (TURN - READY) + np.sin(np.pi * s) * np.r_[0.0, -0.35, 0.0, 0.5, 0.0, -0.2, 0.0]
+
+
 def test_a_free_wiggly_path_shortcuts_to_its_endpoints(validator):
     task = Task("free", READY.copy(), TURN.copy(), 3.0, [TABLE])
     q = wiggly(task.start, task.goal)
@@ -48,8 +54,7 @@ def test_around_a_post_only_feasible_segments_are_kept(validator):
     """A path that swings the hand over the post: the straight turn would hit it, so the shortcut keeps
     intermediate samples of the path, and every segment it keeps is clear of the grown post."""
     task = Task("post", READY.copy(), TURN.copy(), 3.0, [TABLE, POST])
-    s = np.linspace(0.0, 1.0, 64)[:, None]
-    q = READY + s * (TURN - READY) + np.sin(np.pi * s) * np.r_[0.0, -0.35, 0.0, 0.5, 0.0, -0.2, 0.0]  # lift over
+    q = over_the_post()
     assert first_collision(task, q) < 0
     assert first_collision(task, np.vstack([task.start, task.goal])) >= 0
     check = SegmentCheck(task, validator.dynamics, 0.01, 0.95)
@@ -90,8 +95,7 @@ def test_cut_corners_keeps_the_ends_and_joins_only_feasible_cuts(validator):
     in joint space, each of its points lies on a leg of the shortcut, and each segment that joins two
     legs is one that the segment check passed."""
     task = Task("post", READY.copy(), TURN.copy(), 3.0, [TABLE, POST])
-    s = np.linspace(0.0, 1.0, 64)[:, None]
-    q = READY + s * (TURN - READY) + np.sin(np.pi * s) * np.r_[0.0, -0.35, 0.0, 0.5, 0.0, -0.2, 0.0]
+    q = over_the_post()
     check = SegmentCheck(task, validator.dynamics, 0.01, 0.95)
     waypoints = shortcut_waypoints(q, check)
     passed = []
@@ -126,8 +130,7 @@ def test_accept_around_a_post_is_faster_with_the_corners_cut(validator):
     """The path over the post accepted with and without corner cuts: with them no slower (here faster),
     SPEC 6 valid, executable at 1 kHz and keeping the clearance."""
     task = Task("post", READY.copy(), TURN.copy(), 6.0, [TABLE, POST])
-    s = np.linspace(0.0, 1.0, 64)[:, None]
-    q = READY + s * (TURN - READY) + np.sin(np.pi * s) * np.r_[0.0, -0.35, 0.0, 0.5, 0.0, -0.2, 0.0]
+    q = over_the_post()
     cutting = Refiner(RefineConfig(timing="time-optimal"), validator.dynamics)
     plain = Refiner(RefineConfig(timing="time-optimal", corner_rounds=0), validator.dynamics)
     (candidate,) = cutting.refine(task, q[None])
