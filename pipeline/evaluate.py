@@ -144,14 +144,16 @@ _UNPLANNED_KEYS = ("out", "metrics", "tables", "cache", "resume", "workers", "re
 
 @lru_cache(maxsize=8)
 def _code_and_models_digest(models: str) -> str:
-    """sha256 over the package's Python sources and the files under `models` (names and contents)."""
+    """sha256 over the package's Python sources and the files directly in `models` (names and
+    contents), where every checkpoint a job reads lies (`<models>/<name>.pt`); folders inside it are
+    other model sets (the quick pipeline writes `models/repro/`) and leave the digest alone."""
     import hashlib
 
     import pipeline
 
     package, model_dir = Path(pipeline.__file__).resolve().parent, Path(models)
     h = hashlib.sha256()
-    for root, files in ((package, package.rglob("*.py")), (model_dir, model_dir.rglob("*"))):
+    for root, files in ((package, package.rglob("*.py")), (model_dir, model_dir.glob("*"))):
         for f in sorted(f for f in files if f.is_file()):
             h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
     return h.hexdigest()

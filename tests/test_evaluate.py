@@ -140,3 +140,29 @@ def test_resume_reads_back_only_tables_planned_under_the_same_fingerprint(tmp_pa
     assert job_fingerprint(other) != job_fingerprint(job)
     assert job_fingerprint(("toppra-torque", [40.0], str(tasks_path), {**settings, "workers": 7}, 0)) == job_fingerprint(job)
     assert reused_by(other) == [] and stamp.read_text().strip() == job_fingerprint(other)
+
+
+def test_fingerprint_follows_the_checkpoints_not_the_model_sets_inside_the_models_folder(tmp_path):
+    """A job's fingerprint changes with a checkpoint in its models folder, and not with a folder of
+    other models inside it (the quick pipeline writes `models/repro/` beside the shipped ones)."""
+    from dataclasses import asdict
+
+    from pipeline.evaluate import _code_and_models_digest, job_fingerprint
+
+    models = tmp_path / "models"
+    models.mkdir()
+    (models / "one-hot.pt").write_bytes(b"weights")
+    tasks_path = tmp_path / "tasks.json"
+    tasks_path.write_text("[]")
+    job = ("diffusion-ddim/one-hot", [3.0], str(tasks_path), asdict(EvalParams(models=str(models))), 0)
+
+    def fingerprint() -> str:
+        _code_and_models_digest.cache_clear()
+        return job_fingerprint(job)
+
+    before = fingerprint()
+    (models / "repro").mkdir()
+    (models / "repro" / "one-hot.pt").write_bytes(b"other weights")
+    assert fingerprint() == before
+    (models / "one-hot.pt").write_bytes(b"retrained weights")
+    assert fingerprint() != before
