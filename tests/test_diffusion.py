@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 import time
@@ -118,6 +119,24 @@ def test_training_loss_falls_and_checkpoint_round_trips(overfit):
     bad.write_bytes((root / "m.pt").read_bytes()[:1000])
     with pytest.raises(CheckpointError, match="bad.pt"):
         load_checkpoint(bad)
+
+
+def test_training_again_on_the_same_data_gives_the_same_weights(overfit, tmp_path):
+    """The same data, configuration and seed train the same network, weight for weight: a training
+    stage that DVC records as made by its deps is made again by them (the checkpoint file itself
+    differs in its wall time)."""
+    root, _ = overfit
+    cfg = TrainConfig(steps=30, batch_size=8, lr=3e-3, warmup_steps=5, log_every=10, down_dims=(16, 32),
+                      val_fraction=0.5, threads=2)
+    weights = []
+    for name in ("a.pt", "b.pt"):
+        train("one-hot", root / "ds", tmp_path / name, cfg, progress=False)
+        weights.append(load_checkpoint(tmp_path / name)[0].state_dict())
+    assert weights[0].keys() == weights[1].keys()
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+    train("one-hot", root / "ds", tmp_path / "c.pt", dataclasses.replace(cfg, seed=cfg.seed + 1), progress=False)
+    other = load_checkpoint(tmp_path / "c.pt")[0].state_dict()
+    assert not all(torch.equal(weights[0][k], other[k]) for k in other)
 
 
 def test_inpainting_holds_endpoints(overfit):
