@@ -224,13 +224,13 @@ def test_scene_blind_checkpoint_plans_as_before():
                                  _random_boxes(np.random.default_rng(2), 5))
     assert cond.dtype == np.float32 and np.array_equal(cond, by_hand)
     x = torch.randn(2, 64, 22, generator=torch.Generator().manual_seed(7))
-    with torch.no_grad():
-        out = model(x, torch.tensor([10, 60]), torch.from_numpy(np.repeat(cond[None], 2, 0)))
-    assert out.shape == x.shape and torch.isfinite(out).all()
+    steps, batch_cond = torch.tensor([10, 60]), torch.from_numpy(np.repeat(cond[None], 2, 0))
     again, *_ = load_checkpoint(MODELS / "one-hot.pt")
     with torch.no_grad():
-        assert torch.equal(again(x, torch.tensor([10, 60]), torch.from_numpy(np.repeat(cond[None], 2, 0))), out)
-        assert not torch.equal(model(x, torch.tensor([60, 10]), torch.from_numpy(np.repeat(cond[None], 2, 0))), out)
+        out = model(x, steps, batch_cond)
+        assert out.shape == x.shape and torch.isfinite(out).all()
+        assert torch.equal(again(x, steps, batch_cond), out)
+        assert not torch.equal(model(x, steps.flip(0), batch_cond), out)
 
 
 def test_a_zero_initialized_set_encoder_starts_scene_blind():
