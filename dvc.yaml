@@ -1,6 +1,8 @@
 # Every stage names its folders in its command, the params keys that change its output (not workers,
-# executor or ray_address: they only decide where it runs) and, as deps, every project module its
-# command imports (tests/test_dvc_stages.py walks the imports and fails on a module no dep covers).
+# executor or ray_address: they only decide where it runs) and, as deps, exactly the project modules
+# its command imports (a folder where it imports all of one): tests/test_dvc_stages.py walks the
+# imports and fails on a module no dep covers and on one listed that the command never imports, so a
+# change to the planners does not retrain a model.
 # The paper profile is a set of -S overrides of params.yaml: profiles/paper.sh.
 stages:
   tasks:
@@ -8,12 +10,25 @@ stages:
     deps:
       - pipeline/cli.py
       - pipeline/params.py
-      - pipeline/data
-      - pipeline/task_sampler.py
       - pipeline/plan.py
-      - pipeline/timeparam.py
       - pipeline/shards.py
-      - pipeline/core
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core/clearance.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/execution.py
+      - pipeline/core/ik.py
+      - pipeline/core/retime.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/spheres.py
+      - pipeline/core/tasks.py
+      - pipeline/core/validity.py
+      - pipeline/data/dataset.py
+      - pipeline/data/executor.py
+      - pipeline/data/generate.py
+      - pipeline/data/scenes.py
+      - pipeline/data/stages.py
     params:
       - data.seed
       - data.n_tasks
@@ -27,12 +42,25 @@ stages:
       - data/tasks
       - pipeline/cli.py
       - pipeline/params.py
-      - pipeline/data
-      - pipeline/task_sampler.py
       - pipeline/plan.py
-      - pipeline/timeparam.py
       - pipeline/shards.py
-      - pipeline/core
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core/clearance.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/execution.py
+      - pipeline/core/ik.py
+      - pipeline/core/retime.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/spheres.py
+      - pipeline/core/tasks.py
+      - pipeline/core/validity.py
+      - pipeline/data/dataset.py
+      - pipeline/data/executor.py
+      - pipeline/data/generate.py
+      - pipeline/data/scenes.py
+      - pipeline/data/stages.py
     params:
       - data.seed
       - data.n_tasks
@@ -49,12 +77,25 @@ stages:
       - data/paths
       - pipeline/cli.py
       - pipeline/params.py
-      - pipeline/data
-      - pipeline/task_sampler.py
       - pipeline/plan.py
-      - pipeline/timeparam.py
       - pipeline/shards.py
-      - pipeline/core
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core/clearance.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/execution.py
+      - pipeline/core/ik.py
+      - pipeline/core/retime.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/spheres.py
+      - pipeline/core/tasks.py
+      - pipeline/core/validity.py
+      - pipeline/data/dataset.py
+      - pipeline/data/executor.py
+      - pipeline/data/generate.py
+      - pipeline/data/scenes.py
+      - pipeline/data/stages.py
     params:
       - data.seed
       - data.n_tasks
@@ -74,12 +115,25 @@ stages:
       - data/timed
       - pipeline/cli.py
       - pipeline/params.py
-      - pipeline/data
-      - pipeline/task_sampler.py
       - pipeline/plan.py
-      - pipeline/timeparam.py
       - pipeline/shards.py
-      - pipeline/core
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core/clearance.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/execution.py
+      - pipeline/core/ik.py
+      - pipeline/core/retime.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/spheres.py
+      - pipeline/core/tasks.py
+      - pipeline/core/validity.py
+      - pipeline/data/dataset.py
+      - pipeline/data/executor.py
+      - pipeline/data/generate.py
+      - pipeline/data/scenes.py
+      - pipeline/data/stages.py
     params:  # every key a shard record carries (DataParams.shard_job)
       - data.seed
       - data.n_tasks
@@ -109,13 +163,21 @@ stages:
       --loss-csv reports/train/${item.encoding}.csv
     deps:
       - datasets/panda-tabletop
-      - pipeline/train.py
       - pipeline/params.py
-      - pipeline/diffusion
-      - pipeline/data
-      - pipeline/task_sampler.py
       - pipeline/shards.py
-      - pipeline/core
+      - pipeline/task_sampler.py
+      - pipeline/train.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/ik.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/tasks.py
+      - pipeline/data/scenes.py
+      - pipeline/diffusion/checkpoint.py
+      - pipeline/diffusion/conditioning.py
+      - pipeline/diffusion/data.py
+      - pipeline/diffusion/encodings.py
+      - pipeline/diffusion/model.py
     params:
       - train
     outs:
@@ -133,18 +195,19 @@ stages:
       - pipeline/evaluate.py
       - pipeline/mbm.py
       - pipeline/metrics.py
-      - pipeline/report.py
-      - pipeline/record.py
       - pipeline/params.py
+      - pipeline/plan.py
+      - pipeline/record.py
+      - pipeline/report.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
       - pipeline/planners
       - pipeline/refine
-      - pipeline/diffusion
-      - pipeline/plan.py
-      - pipeline/timeparam.py
-      - pipeline/task_sampler.py
-      - pipeline/shards.py
-      - pipeline/data
-      - pipeline/core
+      - pipeline/data/executor.py
+      - pipeline/data/scenes.py
     params:
       - evaluate
     outs:

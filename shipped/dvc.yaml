@@ -10,6 +10,9 @@
 vars:
   - encodings: [numeric, one-hot, less-than, supported-range]
 
+# Each stage's code deps are exactly the project modules its command imports (folders where it
+# imports all of one): tests/test_dvc_stages.py walks the imports and fails on a module missing or
+# one listed that the command never runs, so a change to the planners does not retrain a model.
 stages:
   ship_data:
     wdir: ..
@@ -17,12 +20,25 @@ stages:
     deps:
       - pipeline/cli.py
       - pipeline/params.py
-      - pipeline/data
-      - pipeline/task_sampler.py
       - pipeline/plan.py
-      - pipeline/timeparam.py
       - pipeline/shards.py
-      - pipeline/core
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core/clearance.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/execution.py
+      - pipeline/core/ik.py
+      - pipeline/core/retime.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/spheres.py
+      - pipeline/core/tasks.py
+      - pipeline/core/validity.py
+      - pipeline/data/dataset.py
+      - pipeline/data/executor.py
+      - pipeline/data/generate.py
+      - pipeline/data/scenes.py
+      - pipeline/data/stages.py
     params:
       - data.shard_size
       - data.samples
@@ -46,12 +62,25 @@ stages:
       - profiles/scene-mix.yaml
       - pipeline/cli.py
       - pipeline/params.py
-      - pipeline/data
-      - pipeline/task_sampler.py
       - pipeline/plan.py
-      - pipeline/timeparam.py
       - pipeline/shards.py
-      - pipeline/core
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core/clearance.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/execution.py
+      - pipeline/core/ik.py
+      - pipeline/core/retime.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/spheres.py
+      - pipeline/core/tasks.py
+      - pipeline/core/validity.py
+      - pipeline/data/dataset.py
+      - pipeline/data/executor.py
+      - pipeline/data/generate.py
+      - pipeline/data/scenes.py
+      - pipeline/data/stages.py
     outs:
       - data/mix
     metrics:
@@ -67,13 +96,21 @@ stages:
         --out models/${item}.pt --loss-csv reports/train/ship-${item}.csv
       deps:
         - data/train-12k
-        - pipeline/train.py
-        - pipeline/diffusion
         - pipeline/params.py
-        - pipeline/data
-        - pipeline/task_sampler.py
         - pipeline/shards.py
-        - pipeline/core
+        - pipeline/task_sampler.py
+        - pipeline/train.py
+        - pipeline/core/dynamics.py
+        - pipeline/core/ik.py
+        - pipeline/core/robot.py
+        - pipeline/core/scene.py
+        - pipeline/core/tasks.py
+        - pipeline/data/scenes.py
+        - pipeline/diffusion/checkpoint.py
+        - pipeline/diffusion/conditioning.py
+        - pipeline/diffusion/data.py
+        - pipeline/diffusion/encodings.py
+        - pipeline/diffusion/model.py
       params:
         - train_ship
       outs:
@@ -91,13 +128,21 @@ stages:
         --out models/${item}-x0.pt --loss-csv reports/train/ship-${item}-x0.csv
       deps:
         - data/train-12k
-        - pipeline/train.py
-        - pipeline/diffusion
         - pipeline/params.py
-        - pipeline/data
-        - pipeline/task_sampler.py
         - pipeline/shards.py
-        - pipeline/core
+        - pipeline/task_sampler.py
+        - pipeline/train.py
+        - pipeline/core/dynamics.py
+        - pipeline/core/ik.py
+        - pipeline/core/robot.py
+        - pipeline/core/scene.py
+        - pipeline/core/tasks.py
+        - pipeline/data/scenes.py
+        - pipeline/diffusion/checkpoint.py
+        - pipeline/diffusion/conditioning.py
+        - pipeline/diffusion/data.py
+        - pipeline/diffusion/encodings.py
+        - pipeline/diffusion/model.py
       params:
         - train_ship_x0
       outs:
@@ -113,13 +158,21 @@ stages:
       --out models/one-hot-scene.pt --loss-csv reports/train/scene-one-hot.csv
     deps:
       - data/mix
-      - pipeline/train.py
-      - pipeline/diffusion
       - pipeline/params.py
-      - pipeline/data
-      - pipeline/task_sampler.py
       - pipeline/shards.py
-      - pipeline/core
+      - pipeline/task_sampler.py
+      - pipeline/train.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/ik.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/tasks.py
+      - pipeline/data/scenes.py
+      - pipeline/diffusion/checkpoint.py
+      - pipeline/diffusion/conditioning.py
+      - pipeline/diffusion/data.py
+      - pipeline/diffusion/encodings.py
+      - pipeline/diffusion/model.py
     params:
       - train_scene
     outs:
@@ -135,13 +188,21 @@ stages:
       --out models/one-hot-scene-x0.pt --loss-csv reports/train/scene-one-hot-x0.csv
     deps:
       - data/mix
-      - pipeline/train.py
-      - pipeline/diffusion
       - pipeline/params.py
-      - pipeline/data
-      - pipeline/task_sampler.py
       - pipeline/shards.py
-      - pipeline/core
+      - pipeline/task_sampler.py
+      - pipeline/train.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/ik.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/tasks.py
+      - pipeline/data/scenes.py
+      - pipeline/diffusion/checkpoint.py
+      - pipeline/diffusion/conditioning.py
+      - pipeline/diffusion/data.py
+      - pipeline/diffusion/encodings.py
+      - pipeline/diffusion/model.py
     params:
       - train_scene_x0
     outs:
@@ -157,17 +218,20 @@ stages:
     cmd: supernominal retime data/mix --out data/mix-time-optimal --limit-scale 0.99 --workers 2
     deps:
       - data/mix
-      - pipeline/cli.py
-      - pipeline/data
-      - pipeline/refine
-      - pipeline/shards.py
-      - pipeline/core
-      - pipeline/planners
-      - pipeline/diffusion
       - pipeline/plan.py
       - pipeline/record.py
+      - pipeline/shards.py
       - pipeline/task_sampler.py
       - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/data/dataset.py
+      - pipeline/data/executor.py
+      - pipeline/data/retime.py
+      - pipeline/data/scenes.py
+      - pipeline/data/stages.py
     outs:
       - data/mix-time-optimal
 
@@ -178,13 +242,21 @@ stages:
       --out models/time-optimal/one-hot-scene.pt --loss-csv reports/train/scene-one-hot-time-optimal.csv
     deps:
       - data/mix-time-optimal
-      - pipeline/train.py
-      - pipeline/diffusion
       - pipeline/params.py
-      - pipeline/data
-      - pipeline/task_sampler.py
       - pipeline/shards.py
-      - pipeline/core
+      - pipeline/task_sampler.py
+      - pipeline/train.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/ik.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/tasks.py
+      - pipeline/data/scenes.py
+      - pipeline/diffusion/checkpoint.py
+      - pipeline/diffusion/conditioning.py
+      - pipeline/diffusion/data.py
+      - pipeline/diffusion/encodings.py
+      - pipeline/diffusion/model.py
     params:
       - train_scene
     outs:
@@ -200,13 +272,21 @@ stages:
       --out models/time-optimal/one-hot-scene-x0.pt --loss-csv reports/train/scene-one-hot-time-optimal-x0.csv
     deps:
       - data/mix-time-optimal
-      - pipeline/train.py
-      - pipeline/diffusion
       - pipeline/params.py
-      - pipeline/data
-      - pipeline/task_sampler.py
       - pipeline/shards.py
-      - pipeline/core
+      - pipeline/task_sampler.py
+      - pipeline/train.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/ik.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/tasks.py
+      - pipeline/data/scenes.py
+      - pipeline/diffusion/checkpoint.py
+      - pipeline/diffusion/conditioning.py
+      - pipeline/diffusion/data.py
+      - pipeline/diffusion/encodings.py
+      - pipeline/diffusion/model.py
     params:
       - train_scene_x0
     outs:
@@ -231,22 +311,22 @@ stages:
       - models/supported-range-x0.pt
       - models/one-hot-scene.pt
       - models/one-hot-scene-x0.pt
-      - pipeline/cli.py
-      - pipeline/params.py
       - pipeline/evaluate.py
       - pipeline/mbm.py
       - pipeline/metrics.py
-      - pipeline/report.py
-      - pipeline/record.py
-      - pipeline/shards.py
+      - pipeline/params.py
       - pipeline/plan.py
-      - pipeline/timeparam.py
+      - pipeline/record.py
+      - pipeline/report.py
+      - pipeline/shards.py
       - pipeline/task_sampler.py
-      - pipeline/data
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
       - pipeline/planners
       - pipeline/refine
-      - pipeline/diffusion
-      - pipeline/core
+      - pipeline/data/executor.py
+      - pipeline/data/scenes.py
     params:
       - evaluate_full
     outs:
@@ -276,22 +356,22 @@ stages:
       - models/supported-range-x0.pt
       - models/one-hot-scene.pt
       - models/one-hot-scene-x0.pt
-      - pipeline/cli.py
-      - pipeline/params.py
       - pipeline/evaluate.py
       - pipeline/mbm.py
       - pipeline/metrics.py
-      - pipeline/report.py
-      - pipeline/record.py
-      - pipeline/shards.py
+      - pipeline/params.py
       - pipeline/plan.py
-      - pipeline/timeparam.py
+      - pipeline/record.py
+      - pipeline/report.py
+      - pipeline/shards.py
       - pipeline/task_sampler.py
-      - pipeline/data
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
       - pipeline/planners
       - pipeline/refine
-      - pipeline/diffusion
-      - pipeline/core
+      - pipeline/data/executor.py
+      - pipeline/data/scenes.py
     params:
       - evaluate_500
     outs:
@@ -317,22 +397,22 @@ stages:
       - models/supported-range-x0.pt
       - models/one-hot-scene.pt
       - models/one-hot-scene-x0.pt
-      - pipeline/cli.py
-      - pipeline/params.py
       - pipeline/evaluate.py
       - pipeline/mbm.py
       - pipeline/metrics.py
-      - pipeline/report.py
-      - pipeline/record.py
-      - pipeline/shards.py
+      - pipeline/params.py
       - pipeline/plan.py
-      - pipeline/timeparam.py
+      - pipeline/record.py
+      - pipeline/report.py
+      - pipeline/shards.py
       - pipeline/task_sampler.py
-      - pipeline/data
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
       - pipeline/planners
       - pipeline/refine
-      - pipeline/diffusion
-      - pipeline/core
+      - pipeline/data/executor.py
+      - pipeline/data/scenes.py
     params:
       - evaluate_mbm
     outs:
@@ -354,9 +434,13 @@ stages:
     deps:
       - reports/eval/tables
       - benchmarks/tracking.py
-      - pipeline/simulate.py
       - pipeline/shards.py
-      - pipeline/core
+      - pipeline/simulate.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/execution.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/tasks.py
     metrics:
       - reports/tracking/diffusion-ddim__one-hot.json:
           cache: false
@@ -371,7 +455,17 @@ stages:
       - models/one-hot-x0.pt
       - benchmarks/motion_time.py
       - benchmarks/_report.py
-      - pipeline
+      - pipeline/metrics.py
+      - pipeline/plan.py
+      - pipeline/record.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/data/scenes.py
     metrics:
       - reports/motion_time.json:
           cache: false
@@ -387,7 +481,16 @@ stages:
       - models/one-hot-x0.pt
       - benchmarks/latency.py
       - benchmarks/_report.py
-      - pipeline
+      - pipeline/plan.py
+      - pipeline/record.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/data/scenes.py
     metrics:
       - reports/latency/payloads.json:
           cache: false

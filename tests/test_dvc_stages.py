@@ -1,8 +1,8 @@
 """Both DVC pipelines are complete: every stage of dvc.yaml (the quick pipeline) and of
 shipped/dvc.yaml (the shipped artifacts), `foreach` and `matrix` stages expanded by DVC itself,
 runs a command that parses with the real CLI (or a project script), its `deps` cover every project
-module that command imports (so DVC re-runs it when that code changes), and its `params` name keys
-that exist in the params file."""
+module that command imports (so DVC re-runs it when that code changes) and no other (so a change to
+the planners does not retrain a model), and its `params` name keys that exist in the params file."""
 
 from __future__ import annotations
 
@@ -207,6 +207,46 @@ def test_stage_deps_cover_the_code_its_command_imports(label):
     assert not missing, f"stage {label!r} ({stage.cmd}) imports {missing}, not covered by its deps"
 
 
+ENTRY_POINT = ROOT / "pipeline/cli.py"  # `supernominal` itself: every such command runs it
+
+
+def overcovered(stage: StageDef) -> list[str]:
+    """Project code files that the stage's deps cover but its command never imports (the entry point
+    of a `supernominal` command aside): a change there would re-run the stage for nothing."""
+    dep_paths = [Path(d).resolve() for d in stage.deps]
+    code = {f for f in (ROOT / PACKAGE).rglob("*.py") if is_code(f)}
+    covered = {f for f in code if any(f == d or d in f.parents for d in dep_paths)}
+    allowed = stage_modules(stage) | ({ENTRY_POINT} if shlex.split(stage.cmd)[0] == "supernominal" else set())
+    return sorted(str(f.relative_to(ROOT)) for f in covered - allowed)
+
+
+@pytest.mark.parametrize("label", sorted(ALL_STAGES))
+def test_stage_deps_cover_no_code_its_command_does_not_import(label):
+    stage = ALL_STAGES[label]
+    extra = overcovered(stage)
+    assert not extra, f"stage {label!r} ({stage.cmd}) depends on {extra}, which it never imports"
+
+
+def test_a_training_stage_is_not_rerun_by_a_change_to_inference_code():
+    """The sampler, the refinement, the planners and the validator are not training code: a change
+    there re-runs the evaluations, not the training of the shipped models (an hour on this machine)."""
+    inference = {"pipeline/diffusion/sampling.py", "pipeline/refine/refine.py", "pipeline/planners/base.py",
+                 "pipeline/core/validity.py", "pipeline/core/execution.py"}
+    for label in ("shipped/dvc.yaml:train_ship@one-hot", "shipped/dvc.yaml:train_scene", "dvc.yaml:train@numeric"):
+        stage = ALL_STAGES[label]
+        assert uncovered({ROOT / f for f in inference}, stage.deps) == sorted(inference), label
+    evaluation = ALL_STAGES["shipped/dvc.yaml:evaluate_full"]
+    assert not uncovered({ROOT / f for f in inference}, evaluation.deps)
+
+
+def test_an_extra_dep_is_reported():
+    stage = ALL_STAGES["shipped/dvc.yaml:train_scene"]
+    widened = StageDef(stage.file, stage.name, stage.cmd, stage.wdir, (*stage.deps, ROOT / "pipeline/refine"),
+                       stage.params, stage.outs)
+    assert "pipeline/refine/time_optimal.py" in overcovered(widened)
+    assert not overcovered(stage)
+
+
 def test_the_walk_follows_lazy_imports_into_the_planners():
     """The evaluate stage reaches the planners, OMPL planning and the diffusion model only through
     imports inside functions: the walk must see them."""
@@ -225,7 +265,7 @@ def test_a_script_stage_needs_its_script_and_what_it_imports():
 
 def test_a_missing_dep_is_reported():
     stage = STAGES["plan"]
-    deps = [d for d in stage.deps if d != ROOT / "pipeline/data"]
+    deps = [d for d in stage.deps if d != ROOT / "pipeline/data/stages.py"]
     assert "pipeline/data/stages.py" in uncovered(stage_modules(stage), deps)
 
 
