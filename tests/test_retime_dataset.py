@@ -77,3 +77,22 @@ def test_bad_input_is_refused_with_a_message(source_and_retimed, tmp_path):
     with pytest.raises(DataGenError, match="limit_scale"):
         retime_dataset(src, tmp_path / "out", limit_scale=1.5)
     assert not os.path.exists(tmp_path / "out")
+
+
+def test_rejects_are_counted_by_the_check_and_joint_that_failed_not_by_the_command():
+    """Two motions leaving joint 1's range at different commands are one kind of reject."""
+    from pipeline.core.robot import Q_MAX, Q_MIN
+    from pipeline.data.retime import reject_reason
+
+    reasons = []
+    for end in (Q_MAX[0] + 0.01, Q_MAX[0] + 0.2):
+        t = np.linspace(0.0, 1.0, 11)
+        q = np.tile((Q_MIN + Q_MAX) / 2, (11, 1))
+        q[:, 0] = np.linspace(Q_MAX[0] - 0.3, end, 11)
+        qd = np.gradient(q, t, axis=0)
+        verdict = check_executable(2.0, t, q, qd, np.gradient(qd, t, axis=0))
+        reasons.append(f"SPEC 8: {verdict.reason}")
+    assert reasons[0] != reasons[1] and all("at command" in r for r in reasons)
+    assert reject_reason(reasons[0]) == reject_reason(reasons[1]) == "SPEC 8: position limit at 1 kHz: joint 1"
+    kept = "SPEC 6.6: torque limit joint 6 at midpoints"
+    assert reject_reason(f"{kept} (worst 1.0042x at sample 17)") == kept

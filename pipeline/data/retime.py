@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 from collections import Counter
 from pathlib import Path
 
@@ -25,6 +26,16 @@ import numpy as np
 from pipeline.data.stages import DATASET_SCHEMA, DataGenError
 
 RETIMED_PLANNER_SUFFIX = "+time-optimal"  # appended to each row's `planner`
+
+
+def reject_reason(failure: str) -> str:
+    """The kind of a timing failure, as rejects are counted: the failed check and joint, without the
+    detail that differs from row to row (the command index, the time, the ratio).
+
+    >>> reject_reason("SPEC 8: position limit at 1 kHz: joint 1 at command 12603 (t = 12.603 s), 1e-06 rad")
+    'SPEC 8: position limit at 1 kHz: joint 1'
+    """
+    return re.sub(r" at command \d+$", "", failure.split(" (")[0])
 
 
 def retime_rows(table, limit_scale: float) -> tuple[list[dict], Counter]:
@@ -47,7 +58,7 @@ def retime_rows(table, limit_scale: float) -> tuple[list[dict], Counter]:
         result = time_optimal_timing(task, q, dynamics, samples=len(q), limit_scale=limit_scale, validator=validator)
         traj = result.trajectory
         if traj is None:
-            rejects[f"retime: {result.failure.split(' (')[0]}"] += 1
+            rejects[f"retime: {reject_reason(result.failure)}"] += 1
             continue
         verdict = validator.check(task, traj.t, traj.q, traj.qd, traj.qdd, payload_kg="label")
         if not verdict.valid or verdict.max_payload_kg is None:
