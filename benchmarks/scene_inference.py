@@ -111,6 +111,15 @@ def held_out_tasks(families, per_family: int, seed: int) -> list:
     return tasks
 
 
+def add_held_out_arguments(ap: argparse.ArgumentParser) -> None:
+    """The held-out tasks and their budget: --per-family, --families, --payloads, --budget, --seed."""
+    ap.add_argument("--per-family", type=int, default=20)
+    ap.add_argument("--families", nargs="+", default=list(FAMILIES))
+    ap.add_argument("--payloads", type=float, nargs="+", default=[3.0, 5.0, 7.0])
+    ap.add_argument("--budget", type=float, default=2.0)
+    ap.add_argument("--seed", type=int, default=90210, help="task seed (the training data's is 7)")
+
+
 def build(variant: dict, checkpoint: str, budget_s: float, seed: int):
     from pipeline.planners import make_planner
 
@@ -158,11 +167,7 @@ def paired(rows: list[dict], reference: list[dict]) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--per-family", type=int, default=20)
-    ap.add_argument("--families", nargs="+", default=list(FAMILIES))
-    ap.add_argument("--payloads", type=float, nargs="+", default=[3.0, 5.0, 7.0])
-    ap.add_argument("--budget", type=float, default=2.0)
-    ap.add_argument("--seed", type=int, default=90210, help="task seed (the training data's is 7)")
+    add_held_out_arguments(ap)
     ap.add_argument("--checkpoint", help="the network (default: sampling.default_checkpoint)")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
     ap.add_argument("--slower-than", type=float, default=None, metavar="SECONDS",

@@ -17,10 +17,8 @@ with the command, git commit and date.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -31,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+
+from _report import provenance  # benchmarks/_report.py, beside this script
 
 MIX = "tabletop:0.2,shelf:0.2,cage:0.15,bin:0.15,clutter:0.15,under:0.15"
 
@@ -160,20 +160,15 @@ def main() -> None:
         parse_family_mix(args.families)
     except ValueError as exc:
         sys.exit(f"scene_mix: --families: {exc}")
-    report = {"command": "python " + " ".join([sys.argv[0]] + sys.argv[1:]),
-              "git_commit": subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip(),
-              "date_utc": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-              "cpus": os.cpu_count(),
+    report = {**provenance("scene_mix.py"), "cpus": os.cpu_count(),
               "sampling": sample_families(args.per_family, args.seed)}
     if args.n:
         report["stages"], report["stages_per_family"] = run_stages(args.n, args.workers, args.shard_size,
                                                                    args.families, args.seed)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(report, indent=1) + "\n")
-    tmp.replace(out)
-    print(f"wrote {out}", file=sys.stderr)
+    from pipeline.core.tasks import write_atomic
+
+    write_atomic(Path(args.out), (json.dumps(report, indent=1) + "\n").encode())
+    print(f"wrote {args.out}", file=sys.stderr)
 
 
 if __name__ == "__main__":
