@@ -137,7 +137,7 @@ evaluate_full:
   methods: [diffusion-ddim/one-hot, diffusion-ddim/numeric, diffusion-ddim/less-than,
             diffusion-ddim/supported-range/less-than, diffusion-ddim/supported-range/one-hot,
             diffusion-ddpm/one-hot, plan-filter, toppra-torque, toppra-torque-jerk, ompl-refine, slsqp,
-            kinodynamic-rrt]
+            kinodynamic-rrt, diffusion-ddim+ompl-refine/one-hot]
   budget_s: 2.0
   candidates: 8
   workers: 1           # one planning job at a time: planning times comparable across methods
@@ -191,7 +191,7 @@ evaluate_mbm:
   # @guided, @no-avoidance, @no-escape: one part of the scene-aware inference changed (evaluate.ABLATIONS)
   methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@blind, diffusion-ddim/one-hot@random,
             diffusion-ddim/one-hot@guided, diffusion-ddim/one-hot@no-avoidance, diffusion-ddim/one-hot@no-escape,
-            toppra-torque, toppra-torque-jerk, ompl-refine]
+            toppra-torque, toppra-torque-jerk, ompl-refine, diffusion-ddim+ompl-refine/one-hot]
   reference: diffusion-ddim/one-hot
   budget_s: 2.0
   candidates: 8
@@ -208,7 +208,7 @@ evaluate_mbm_full:
   metrics: reports/mbm-full/metrics.json
   models: models
   methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@blind, diffusion-ddim/one-hot@random,
-            toppra-torque, toppra-torque-jerk, ompl-refine, plan-filter]
+            toppra-torque, toppra-torque-jerk, ompl-refine, plan-filter, diffusion-ddim+ompl-refine/one-hot]
   reference: diffusion-ddim/one-hot
   budget_s: 2.0
   candidates: 8

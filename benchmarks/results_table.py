@@ -43,8 +43,8 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-MAIN_METHODS = ("diffusion-ddim/one-hot", "toppra-torque", "toppra-torque-jerk", "ompl-refine",
-                "plan-filter", "slsqp", "kinodynamic-rrt")
+MAIN_METHODS = ("diffusion-ddim/one-hot", "diffusion-ddim+ompl-refine/one-hot", "toppra-torque", "toppra-torque-jerk",
+                "ompl-refine", "plan-filter", "slsqp", "kinodynamic-rrt")
 MISSING = "-"
 PROVENANCE_KEYS = ("command", "git_commit", "date_utc")
 

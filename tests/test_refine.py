@@ -350,7 +350,9 @@ def test_ompl_refine_solves_a_tabletop_detour_and_refuses_an_unholdable_payload(
     assert first_collision(task, straight(task)[0]) >= 0  # the straight motion is blocked
     row = run_task(planner, task, validator)
     assert row["success"], row["failure"]
-    assert row["method"] == "ompl-refine" and len(row["t"]) == 64 and row["info"]["attempts"] >= 1
+    cfg = planner.config.refine  # 64 samples, or 256 where the timing had to back its limits off far
+    assert row["method"] == "ompl-refine" and row["info"]["attempts"] >= 1
+    assert len(row["t"]) in (cfg.time_optimal_samples, cfg.time_optimal_retry_samples)
     heavy = planner.plan(_tabletop("heavy", 30.0), time.perf_counter() + 10.0)
     assert heavy.trajectory is None and "static torque at start/goal" in heavy.failure and "30" in heavy.failure
     assert heavy.info["attempts"] == 0
@@ -423,3 +425,39 @@ def test_the_refinement_clamps_inside_the_joint_limits_also_in_float32():
     lo32 = torch.tensor(Q_LO, dtype=torch.float32).double().numpy()
     hi32 = torch.tensor(Q_HI, dtype=torch.float32).double().numpy()
     assert np.all(lo32 > Q_MIN) and np.all(hi32 < Q_MAX) and np.all(hi32 - lo32 > 0.05)
+
+
+def test_the_fallback_method_keeps_the_diffusion_plan_and_falls_back_to_ompl_when_the_samples_fail(validator):
+    """`diffusion-ddim+ompl-refine`: a free task is the diffusion planner's; when the diffusion planner
+    returns nothing (here, by a sampler given no samples to draw), OMPL's refined path is returned, the
+    fallback starting as soon as the diffusion planner gives up, not at the end of its share of the
+    budget; a payload no endpoint can hold is refused at once, with no fallback."""
+    from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig, default_checkpoint
+    from pipeline.planners import METHODS, make_planner
+    from pipeline.planners.base import run_task
+    from pipeline.planners.fallback import FallbackPlanner
+    from pipeline.planners.ompl_refine import OmplRefine
+
+    assert "diffusion-ddim+ompl-refine" in METHODS
+    hybrid = make_planner("diffusion-ddim+ompl-refine", checkpoint=str(default_checkpoint("one-hot")), budget_s=4.0)
+    hybrid.prepare()
+    row = run_task(hybrid, _tabletop("free", 3.0), validator)
+    assert row["success"], row["failure"]
+    assert row["method"] == "diffusion-ddim+ompl-refine/one-hot" and row["info"]["stage"] == "diffusion-ddim/one-hot"
+    assert "fallback" not in row["info"]
+
+    empty = DiffusionPlanner(default_checkpoint("one-hot"), "one-hot", SamplerConfig(first_tries=0, batches=0))
+    fallback = FallbackPlanner(empty, OmplRefine(time_budget_s=10.0), time_budget_s=10.0, diffusion_share=0.25)
+    task = _tabletop("detour", 3.0, [WALL])
+    row = run_task(fallback, task, validator)
+    assert row["success"], row["failure"]
+    assert row["info"]["stage"] == "ompl-refine" and row["info"]["primary"]["candidates"] == 0
+    assert row["info"]["fallback"]["attempts"] >= 1 and first_collision(task, straight(task)[0]) >= 0
+    assert row["info"]["fallback_start_s"] < 0.5  # the share is 2.5 s
+
+    t0 = time.perf_counter()
+    heavy = hybrid.plan(_tabletop("heavy", 30.0), t0 + 4.0)
+    assert heavy.trajectory is None and "static torque at start/goal" in heavy.failure
+    assert "fallback" not in heavy.info and time.perf_counter() - t0 < 1.0
+    with pytest.raises(ValueError, match="diffusion_share"):
+        FallbackPlanner(empty, OmplRefine(), diffusion_share=1.0)

@@ -1,6 +1,6 @@
 """Stage `plan`: every method behind one command, one SPEC section 5 row per task.
 
-    supernominal plan TASKS.json --method diffusion-ddim|diffusion-ddpm|plan-filter|toppra-torque|slsqp|kinodynamic-rrt|ompl-refine|toppra-torque-jerk
+    supernominal plan TASKS.json --method diffusion-ddim|diffusion-ddpm|plan-filter|toppra-torque|slsqp|kinodynamic-rrt|ompl-refine|toppra-torque-jerk|diffusion-ddim+ompl-refine
                       [--encoding E] [--checkpoint PATH] [--random-weights SEED] [--budget S] [--clearance M]
                       [--payload KG]
                       [--record DIR] --out OUT.parquet
@@ -17,7 +17,7 @@ from pipeline.core.clearance import DEFAULT_CLEARANCE_M
 from pipeline.planners.base import Planner, run_task
 
 METHODS = ("diffusion-ddim", "diffusion-ddpm", "plan-filter", "toppra-torque", "slsqp", "kinodynamic-rrt", "ompl-refine",
-           "toppra-torque-jerk")
+           "toppra-torque-jerk", "diffusion-ddim+ompl-refine")
 
 
 def make_planner(method: str, *, encoding: str = "one-hot", checkpoint: str | None = None,
@@ -33,6 +33,13 @@ def make_planner(method: str, *, encoding: str = "one-hot", checkpoint: str | No
 
 def _make_planner(method: str, encoding: str, checkpoint: str | None, budget_s: float, seed: int,
                   candidates: int | None, **sampler_kw) -> Planner:
+    if method == "diffusion-ddim+ompl-refine":  # the diffusion planner, then OMPL's path refined the same way
+        from pipeline.planners.fallback import DEFAULT_DIFFUSION_SHARE, FallbackPlanner
+
+        share = sampler_kw.pop("diffusion_share", DEFAULT_DIFFUSION_SHARE)
+        primary = _make_planner("diffusion-ddim", encoding, checkpoint, budget_s, seed, candidates, **sampler_kw)
+        return FallbackPlanner(primary, _make_planner("ompl-refine", encoding, None, budget_s, seed, None), budget_s,
+                               diffusion_share=share)
     if method in ("diffusion-ddim", "diffusion-ddpm"):
         from dataclasses import fields, replace
 
