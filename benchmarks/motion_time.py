@@ -11,9 +11,11 @@ Methods: `diffusion-uniform`, `diffusion-time-optimal-no-shortcut` and `diffusio
 `RefineConfig.timing` "uniform" or "time-optimal" (the latter at acceptance: candidates screened with
 the uniform timing, the accepted one timed time-optimally, by default first along its shortcut path,
 `RefineConfig.shortcut`); a diffusion method with `@random` runs on randomly initialized networks,
-with `@PATH` on that checkpoint; the others are `supernominal plan` methods. Each method plans every
-task at every payload (one method after the other, each with its own planner; SPEC 5 rows by
-`pipeline.planners.base.run_task`, so plan_time_s includes the validation). Per method: success,
+with `@PATH` on that checkpoint; the others are `supernominal plan` methods. Every method plans every
+task at every payload, each with its own planner, the methods in turn on one task before the next
+task (side by side, so that the machine's drift in speed falls on all of them alike), each with the
+validator's memos emptied first, as if it planned alone, after three untimed warm-up tasks; OMPL is
+seeded once, so the run as a whole is reproducible (SPEC 5 rows by `pipeline.planners.base.run_task`, so plan_time_s includes the validation). Per method: success,
 executable rate of the valid rows (SPEC 8, `pipeline.metrics.execution_rows`), median plan time,
 duration and plan + execute (`plan_time_s + t[-1]`, `pipeline.metrics.motion_summary`) over all rows
 and per payload, and over the (task, payload) pairs that both it and each reference solve
@@ -26,9 +28,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 from _report import provenance  # benchmarks/_report.py, beside this script
+from scene_inference import cold_memos  # benchmarks/scene_inference.py, beside this script
 
 REFERENCES = ("toppra-torque-jerk", "toppra-torque")
 DIFFUSION_TIMINGS = {"diffusion-uniform": {"timing": "uniform"},
@@ -122,7 +126,9 @@ def main(argv=None) -> int:
     from pipeline.core.tasks import load_tasks, write_atomic
     from pipeline.metrics import paired
     from pipeline.plan import seed_process
-    from pipeline.planners import METHODS, plan_tasks
+    from pipeline.core.validity import Validator
+    from pipeline.planners import METHODS
+    from pipeline.planners.base import run_task
 
     for method in args.methods:
         base, variant = split_variant(method)
@@ -133,13 +139,21 @@ def main(argv=None) -> int:
     base = load_tasks(args.tasks)[:args.n]
     tasks = [t.with_payload(p) for p in args.payloads for t in base]
     tasks_by_id = {t.id: t for t in base}
-    rows_by_method = {}
+    planners = {}
     for method in args.methods:
-        seed_process(args.seed + 1)
-        planner = build_planner(method, args.budget, args.checkpoint, args.seed)
-        rows_by_method[method] = plan_tasks(planner, tasks, progress=False)
-        ok = sum(r["success"] for r in rows_by_method[method])
-        print(f"{method}: {ok}/{len(tasks)}", file=sys.stderr, flush=True)
+        planners[method] = build_planner(method, args.budget, args.checkpoint, args.seed)
+        planners[method].prepare()
+        for task in tasks[:3]:  # warm-up, not timed: allocations, lazy imports, TorchScript's profiling runs
+            planners[method].plan(task, time.perf_counter() + args.budget)
+    validator = Validator()
+    seed_process(args.seed + 1)
+    rows_by_method = {method: [] for method in args.methods}
+    for task in tasks:
+        for method, planner in planners.items():
+            cold_memos()
+            rows_by_method[method].append(run_task(planner, task, validator))
+    for method, rows in rows_by_method.items():
+        print(f"{method}: {sum(r['success'] for r in rows)}/{len(tasks)}", file=sys.stderr, flush=True)
     report = {**provenance("motion_time.py", argv),
               "tasks": args.tasks, "n_tasks": len(base), "payloads_kg": args.payloads, "budget_s": args.budget,
               "checkpoint": args.checkpoint, "methods": {}}
