@@ -15,7 +15,8 @@ with `@PATH` on that checkpoint; the others are `supernominal plan` methods. Eve
 task at every payload, each with its own planner, the methods in turn on one task before the next
 task (side by side, so that the machine's drift in speed falls on all of them alike), each with the
 validator's memos emptied first, as if it planned alone, after three untimed warm-up tasks; OMPL is
-seeded once, so the run as a whole is reproducible (SPEC 5 rows by `pipeline.planners.base.run_task`, so plan_time_s includes the validation). Per method: success,
+seeded once, before any planning, so the run as a whole is reproducible (SPEC 5 rows by
+`pipeline.planners.base.run_task`, so plan_time_s includes the validation). Per method: success,
 executable rate of the valid rows (SPEC 8, `pipeline.metrics.execution_rows`), median plan time,
 duration and plan + execute (`plan_time_s + t[-1]`, `pipeline.metrics.motion_summary`) over all rows
 and per payload, and over the (task, payload) pairs that both it and each reference solve
@@ -139,6 +140,7 @@ def main(argv=None) -> int:
     base = load_tasks(args.tasks)[:args.n]
     tasks = [t.with_payload(p) for p in args.payloads for t in base]
     tasks_by_id = {t.id: t for t in base}
+    seed_process(args.seed + 1)  # before any planner draws from OMPL's generator, the warm-up included
     planners = {}
     for method in args.methods:
         planners[method] = build_planner(method, args.budget, args.checkpoint, args.seed)
@@ -146,7 +148,6 @@ def main(argv=None) -> int:
         for task in tasks[:3]:  # warm-up, not timed: allocations, lazy imports, TorchScript's profiling runs
             planners[method].plan(task, time.perf_counter() + args.budget)
     validator = Validator()
-    seed_process(args.seed + 1)
     rows_by_method = {method: [] for method in args.methods}
     for task in tasks:
         for method, planner in planners.items():
