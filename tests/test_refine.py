@@ -461,3 +461,30 @@ def test_the_fallback_method_keeps_the_diffusion_plan_and_falls_back_to_ompl_whe
     assert "fallback" not in heavy.info and time.perf_counter() - t0 < 1.0
     with pytest.raises(ValueError, match="diffusion_share"):
         FallbackPlanner(empty, OmplRefine(), diffusion_share=1.0)
+
+
+def test_the_fallback_method_plans_from_the_command_line_with_random_weights(tmp_path):
+    """`supernominal plan --method diffusion-ddim+ompl-refine` on the shipped default model, and with
+    `--random-weights`: one row per task, named after the method and its encoding; the ablation
+    replaces the diffusion part's weights."""
+    import pyarrow.parquet as pq
+    import torch
+
+    from pipeline.cli import main
+    from pipeline.diffusion.sampling import default_checkpoint
+    from pipeline.planners import make_planner
+
+    hybrid = make_planner("diffusion-ddim+ompl-refine", checkpoint=str(default_checkpoint("one-hot")))
+    before = [t.clone() for t in hybrid.primary.model.state_dict().values()]
+    hybrid.randomize_weights(4)
+    after = list(hybrid.primary.model.state_dict().values())
+    assert any(not torch.equal(a, b) for a, b in zip(before, after))
+
+    tasks = tmp_path / "tasks.json"
+    assert main(["tasks", "--n", "2", "--seed", "8", "--payload", "3", "--out", str(tasks)]) == 0
+    for extra in ([], ["--random-weights", "4"]):
+        out = tmp_path / f"hybrid{len(extra)}.parquet"
+        assert main(["plan", str(tasks), "--method", "diffusion-ddim+ompl-refine", "--budget", "2", *extra,
+                     "--out", str(out)]) == 0
+        table = pq.read_table(out, columns=["method", "success"]).to_pylist()
+        assert [r["method"] for r in table] == ["diffusion-ddim+ompl-refine/one-hot"] * 2
