@@ -51,6 +51,7 @@ def main(argv=None) -> int:
     if unknown:
         sys.exit(f"fallback_share: unknown families {unknown}; one of {list(FAMILIES)}")
 
+    from pipeline.core.tasks import write_atomic
     from pipeline.core.validity import Validator
     from pipeline.diffusion.sampling import default_checkpoint
     from pipeline.plan import seed_process
@@ -77,8 +78,6 @@ def main(argv=None) -> int:
               "payload": {f"{m:g}": summary([r for r in rows if r["payload_kg"] == m], args.budget, args.shares)
                           for m in args.payloads}}
     print(json.dumps(report["all"]))
-    from pipeline.core.tasks import write_atomic
-
     write_atomic(Path(args.out), (json.dumps(report, indent=1) + "\n").encode())
     print(f"wrote {args.out}", file=sys.stderr)
     return 0

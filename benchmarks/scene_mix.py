@@ -154,6 +154,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.per_family < 1 or args.n < 0 or args.workers < 1 or args.shard_size < 1:
         sys.exit("scene_mix: --per-family, --workers and --shard-size must be >= 1 and --n >= 0")
+    from pipeline.core.tasks import write_atomic
     from pipeline.task_sampler import parse_family_mix
 
     try:
@@ -165,8 +166,6 @@ def main() -> None:
     if args.n:
         report["stages"], report["stages_per_family"] = run_stages(args.n, args.workers, args.shard_size,
                                                                    args.families, args.seed)
-    from pipeline.core.tasks import write_atomic
-
     write_atomic(Path(args.out), (json.dumps(report, indent=1) + "\n").encode())
     print(f"wrote {args.out}", file=sys.stderr)
 

@@ -177,10 +177,14 @@ def stage_modules(stage: StageDef) -> set[Path]:
     return {f for f in map(module_file, names) if is_code(f)} | command_files(stage)
 
 
-def uncovered(files: set[Path], deps) -> list[str]:
+def covered(files: set[Path], deps) -> set[Path]:
+    """The files among `files` that a dep (a file, or a folder above them) covers."""
     dep_paths = [Path(d).resolve() for d in deps]
-    return sorted(str(f.relative_to(ROOT)) for f in files
-                  if not any(f == d or d in f.parents for d in dep_paths))
+    return {f for f in files if any(f == d or d in f.parents for d in dep_paths)}
+
+
+def uncovered(files: set[Path], deps) -> list[str]:
+    return sorted(str(f.relative_to(ROOT)) for f in files - covered(files, deps))
 
 
 STAGES, SHIPPED = (dvc_stages(f) for f in DVC_FILES)
@@ -213,11 +217,9 @@ ENTRY_POINT = ROOT / "pipeline/cli.py"  # `supernominal` itself: every such comm
 def overcovered(stage: StageDef) -> list[str]:
     """Project code files that the stage's deps cover but its command never imports (the entry point
     of a `supernominal` command aside): a change there would re-run the stage for nothing."""
-    dep_paths = [Path(d).resolve() for d in stage.deps]
     code = {f for f in (ROOT / PACKAGE).rglob("*.py") if is_code(f)}
-    covered = {f for f in code if any(f == d or d in f.parents for d in dep_paths)}
     allowed = stage_modules(stage) | ({ENTRY_POINT} if shlex.split(stage.cmd)[0] == "supernominal" else set())
-    return sorted(str(f.relative_to(ROOT)) for f in covered - allowed)
+    return sorted(str(f.relative_to(ROOT)) for f in covered(code, stage.deps) - allowed)
 
 
 @pytest.mark.parametrize("label", sorted(ALL_STAGES))
