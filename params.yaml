@@ -114,6 +114,7 @@ evaluate:
   budget_s: 2.0
   candidates: 8
   workers: 2
+  chunk_tasks: 3       # tasks per side-by-side job: two jobs, one a core
   sweep_tasks: 2
   sweep_payloads: [0, 6, 12]
   sweep_encodings: [numeric, one-hot, less-than, supported-range/less-than, supported-range/one-hot]
@@ -140,7 +141,8 @@ evaluate_full:
             kinodynamic-rrt, diffusion-ddim+ompl-refine/one-hot]
   budget_s: 2.0
   candidates: 8
-  workers: 1           # one planning job at a time: planning times comparable across methods
+  workers: 1           # one job at a time: evaluate_500 runs beside it on the other core
+  chunk_tasks: 20      # tasks per side-by-side job (every method in turn on each task)
   sweep_tasks: 20
   sweep_payloads: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18]
   workspace_spacing_m: 0.05
@@ -195,7 +197,8 @@ evaluate_mbm:
   reference: diffusion-ddim/one-hot
   budget_s: 2.0
   candidates: 8
-  workers: 2           # two planning jobs at a time, one a core (one process each)
+  workers: 2           # two side-by-side jobs at a time, one a core (one process each)
+  chunk_tasks: 20      # tasks per job: every method in turn on each task
   seed: 2025
   record_tasks: 3
 

@@ -29,11 +29,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 from _report import provenance  # benchmarks/_report.py, beside this script
-from scene_inference import cold_memos  # benchmarks/scene_inference.py, beside this script
 
 REFERENCES = ("toppra-torque-jerk", "toppra-torque")
 DIFFUSION_TIMINGS = {"diffusion-uniform": {"timing": "uniform"},
@@ -127,9 +125,7 @@ def main(argv=None) -> int:
     from pipeline.core.tasks import load_tasks, write_atomic
     from pipeline.metrics import paired
     from pipeline.plan import seed_process
-    from pipeline.core.validity import Validator
-    from pipeline.planners import METHODS
-    from pipeline.planners.base import run_task
+    from pipeline.planners import METHODS, plan_side_by_side
 
     for method in args.methods:
         base, variant = split_variant(method)
@@ -141,18 +137,9 @@ def main(argv=None) -> int:
     tasks = [t.with_payload(p) for p in args.payloads for t in base]
     tasks_by_id = {t.id: t for t in base}
     seed_process(args.seed + 1)  # before any planner draws from OMPL's generator, the warm-up included
-    planners = {}
-    for method in args.methods:
-        planners[method] = build_planner(method, args.budget, args.checkpoint, args.seed)
-        planners[method].prepare()
-        for task in tasks[:3]:  # warm-up, not timed: allocations, lazy imports, TorchScript's profiling runs
-            planners[method].plan(task, time.perf_counter() + args.budget)
-    validator = Validator()
-    rows_by_method = {method: [] for method in args.methods}
-    for task in tasks:
-        for method, planner in planners.items():
-            cold_memos()
-            rows_by_method[method].append(run_task(planner, task, validator))
+    planners = {method: build_planner(method, args.budget, args.checkpoint, args.seed) for method in args.methods}
+    # the methods in turn on each task, each as if alone, after three untimed warm-up tasks
+    rows_by_method = plan_side_by_side(planners, tasks, warmup=3)
     for method, rows in rows_by_method.items():
         print(f"{method}: {sum(r['success'] for r in rows)}/{len(tasks)}", file=sys.stderr, flush=True)
     report = {**provenance("motion_time.py", argv),

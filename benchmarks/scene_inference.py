@@ -27,7 +27,8 @@ around random weights. With `--slower-than S`, a first pass plans every task wit
 planner and keeps the tasks on which it took over S seconds (and whose endpoints hold the payload):
 the tasks where the avoidance runs, on which the variants are then compared; every variant plans a
 task before the next task (side by side, so that the machine's drift in speed falls on all of them
-alike), each with the validator's memos emptied first (`cold_memos`), as if it planned alone. The
+alike), each with the validator's memos emptied first, as if it planned alone
+(`pipeline.planners.plan_side_by_side`). The
 network is `--checkpoint` (default: `sampling.default_checkpoint`, the scene model when there is
 one). Prints success and median plan time per variant, family and payload, and writes them, with the
 medians of duration and plan time over the tasks that each variant and the first one named both
@@ -79,18 +80,6 @@ VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineCon
     "no-repair-fallback": {"repair_fallback_scale": 0.9},
     "random-weights": {"random_weights": 0},
 }
-
-
-def cold_memos() -> None:
-    """Forget the validator's and the execution check's remembered verdicts and the endpoints'
-    clearances: variants that share their samples would otherwise find those of the variant planned
-    before them, and plan faster than they would alone."""
-    from pipeline.core import clearance, execution, validity
-
-    clearance._endpoint_clearances.cache_clear()
-    validity._MEMO.clear()
-    validity._COLLISION_MEMO.clear()
-    execution._MEMO.clear()
 
 
 def held_out_tasks(families, per_family: int, seed: int) -> list:
@@ -187,6 +176,7 @@ def main(argv=None) -> int:
     from pipeline.core.validity import Validator
     from pipeline.diffusion.sampling import default_checkpoint
     from pipeline.plan import seed_process
+    from pipeline.planners import plan_side_by_side
     from pipeline.planners.base import run_task
 
     checkpoint = args.checkpoint or str(default_checkpoint("one-hot"))
@@ -211,17 +201,11 @@ def main(argv=None) -> int:
         report["tasks_kept"] = [[t.id, t.payload_kg] for t in tasks]
         print(f"{len(tasks)} of {len(first)} tasks took the default over {args.slower_than:g} s", file=sys.stderr)
     seed_process(1)
-    planners = {}
-    for name in args.variants:
-        planners[name] = build(VARIANTS[name], checkpoint, args.budget, 0)
-        planners[name].prepare()
-    rows_of = {name: [] for name in args.variants}
-    for task in tasks:  # side by side: every variant on a task before the next
-        for name in args.variants:
-            cold_memos()
-            row = run_task(planners[name], task, validator)
+    planners = {name: build(VARIANTS[name], checkpoint, args.budget, 0) for name in args.variants}
+    rows_of = plan_side_by_side(planners, tasks)  # every variant on a task before the next, as if alone
+    for rows in rows_of.values():
+        for task, row in zip(tasks, rows):
             row["family"] = task.id.rsplit("-", 1)[0]
-            rows_of[name].append(row)
     for name in args.variants:
         rows = rows_of[name]
         entry = {"settings": VARIANTS[name], "all": summary(rows),

@@ -1,8 +1,12 @@
 """Stage `evaluate`: every method on a fixed benchmark, the encoding sweep, workspace accessibility,
 metrics (DVC), plots and the report page.
 
-Each (method, payload) job plans all benchmark tasks in a fresh worker process (OMPL is seeded once
-per process) and returns SPEC section 5 rows; one Parquet table per method is written (zstd).
+The benchmark plans the methods side by side: each job, in a fresh worker process (OMPL is seeded
+once per process), takes `chunk_tasks` consecutive tasks and plans them with every method in turn on
+one task before the next (`pipeline.planners.plan_side_by_side`), so that the machine's drift in
+speed falls on all methods alike and their plan times compare. The encoding sweep and the workspace
+report success only: there each job is one method on all tasks. SPEC section 5 rows; one Parquet
+table per method is written (zstd).
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ class EvalParams:
     budget_s: float = 2.0
     candidates: int = 8
     workers: int = 2
+    chunk_tasks: int = 20  # benchmark tasks per side-by-side job (every method plans them, in turn per task)
     clearance_m: float = DEFAULT_CLEARANCE_M  # every planner keeps this from the obstacles (pipeline.core.clearance)
     models: str = "models"
     sweep_tasks: int = 20
@@ -63,8 +68,10 @@ class EvalParams:
         if unknown:
             raise ValueError(f"params evaluate: unknown key(s) {unknown}")
         p = cls(**raw)
-        if p.n_tasks < 1 or p.budget_s <= 0 or any(m < 0 for m in p.payloads) or not p.clearance_m >= 0:
-            raise ValueError("params evaluate: n_tasks >= 1, budget_s > 0, payloads >= 0 and clearance_m >= 0 required")
+        if (p.n_tasks < 1 or p.budget_s <= 0 or any(m < 0 for m in p.payloads) or not p.clearance_m >= 0
+                or p.chunk_tasks < 1):
+            raise ValueError("params evaluate: n_tasks >= 1, budget_s > 0, payloads >= 0, clearance_m >= 0 and "
+                             "chunk_tasks >= 1 required")
         for spec in p.methods:
             method_variant(spec)
         return p
@@ -105,14 +112,14 @@ def file_token(spec: str) -> str:
 
 # ------------------------------------------------------------------ jobs
 
-def _job(args) -> list[tuple[str, float, list[dict]]]:
-    """One method on every task at each payload of the job, in this (fresh) process."""
-    spec, payloads, tasks_path, p_dict, job_index = args
-    from pipeline.plan import seed_process
-    from pipeline.planners import make_planner, plan_tasks
+WARMUP_BUDGET_S = 0.5  # each planner's untimed warm-up plan in a side-by-side job (its first task)
 
-    p = EvalParams.from_dict(p_dict)
-    seed_process(p.seed * 1000 + job_index + 1)
+
+def build_planner(spec: str, p: EvalParams, seed: int):
+    """The planner of a method spec (`split_method`, `method_variant`) under the evaluation's models,
+    budget, candidates and clearance, named by the spec where it has a variant."""
+    from pipeline.planners import make_planner
+
     method, enc = split_method(spec)
     variant = method_variant(spec)
     ckpt = None
@@ -121,17 +128,57 @@ def _job(args) -> list[tuple[str, float, list[dict]]]:
 
         base = enc.split("/")[0]
         ckpt = str(Path(p.models) / f"{base}.pt" if variant == "blind" else default_checkpoint(base, Path(p.models)))
-    planner = make_planner(method, encoding=enc, checkpoint=ckpt, budget_s=p.budget_s, seed=p.seed + job_index,
+    planner = make_planner(method, encoding=enc, checkpoint=ckpt, budget_s=p.budget_s, seed=seed,
                            candidates=p.candidates, clearance_m=p.clearance_m, **ABLATIONS.get(variant, {}))
     if variant == "random":
         planner.randomize_weights(p.seed)
     if variant:
         planner.name = spec
-    tasks = load_tasks(tasks_path)
-    if payloads is None:  # every task at its own payload (task files whose payloads differ per task)
-        return [(spec, m, plan_tasks(planner, [t for t in tasks if t.payload_kg == m], progress=False))
-                for m in sorted({float(t.payload_kg) for t in tasks})]
-    return [(spec, float(m), plan_tasks(planner, [t.with_payload(m) for t in tasks], progress=False)) for m in payloads]
+    return planner
+
+
+def _payload_groups(tasks: list[Task], payloads) -> list[tuple[float, list[Task]]]:
+    """(payload, tasks at it) in payload order: every task at each payload, or with `payloads` None each
+    task at its own (task files whose payloads differ per task)."""
+    if payloads is None:
+        return [(m, [t for t in tasks if t.payload_kg == m]) for m in sorted({float(t.payload_kg) for t in tasks})]
+    return [(float(m), [t.with_payload(m) for t in tasks]) for m in payloads]
+
+
+def _job(args) -> list[tuple[str, float, list[dict]]]:
+    """One method on every task at each payload of the job, in this (fresh) process."""
+    spec, payloads, tasks_path, p_dict, job_index = args
+    from pipeline.plan import seed_process
+    from pipeline.planners import plan_tasks
+
+    p = EvalParams.from_dict(p_dict)
+    seed_process(p.seed * 1000 + job_index + 1)
+    planner = build_planner(spec, p, p.seed + job_index)
+    return [(spec, m, plan_tasks(planner, tasks, progress=False))
+            for m, tasks in _payload_groups(load_tasks(tasks_path), payloads)]
+
+
+def _side_by_side_job(args) -> tuple[int, list[tuple[str, float, list[dict]]]]:
+    """Every method of the job on tasks [lo, hi) of the file at each payload, in turn on one task
+    before the next, in this (fresh) process: the job's chunk index and (method, payload, rows) per
+    method and payload."""
+    specs, payloads, tasks_path, p_dict, chunk, (lo, hi) = args
+    from pipeline.plan import seed_process
+    from pipeline.planners import plan_side_by_side
+
+    p = EvalParams.from_dict(p_dict)
+    seed_process(p.seed * 1000 + chunk + 1)
+    planners = {spec: build_planner(spec, p, p.seed + 100 * chunk + i) for i, spec in enumerate(specs)}
+    groups = _payload_groups(load_tasks(tasks_path)[lo:hi], payloads)
+    rows = plan_side_by_side(planners, [t for _, tasks in groups for t in tasks], warmup=1,
+                             warmup_budget_s=WARMUP_BUDGET_S)
+    out = []
+    for spec in specs:
+        start = 0
+        for m, tasks in groups:
+            out.append((spec, m, rows[spec][start:start + len(tasks)]))
+            start += len(tasks)
+    return chunk, out
 
 
 def _job_table(cache_dir: Path, spec: str) -> Path:
@@ -161,15 +208,16 @@ def _code_and_models_digest(models: str) -> str:
 
 def job_fingerprint(job) -> str:
     """What a job's table depends on: the package's code, the models, the job's method and planning
-    settings and its task file's contents. `resume` reads a table back only when the fingerprint
-    written beside it (`<table>.fingerprint`) is this one: a table planned by other code, models or
-    settings is planned again."""
+    settings, its payloads and its task file's contents (a side-by-side job: all its methods and its
+    task range). `resume` reads a table back only when the fingerprint written beside it
+    (`<table>.fingerprint`) is this one: a table planned by other code, models or settings is planned
+    again."""
     import hashlib
 
-    spec, _, tasks_path, p_dict, job_index = job
+    key, tasks_path, p_dict = [job[0], job[1], *job[4:]], job[2], job[3]
     settings = {k: v for k, v in p_dict.items() if k not in _UNPLANNED_KEYS}
     h = hashlib.sha256(_code_and_models_digest(str(p_dict.get("models", "models"))).encode())
-    h.update(json.dumps([spec, job_index, settings], sort_keys=True, default=str).encode())
+    h.update(json.dumps([key, settings], sort_keys=True, default=str).encode())
     h.update(Path(tasks_path).read_bytes())
     return h.hexdigest()[:32]
 
@@ -240,6 +288,73 @@ def _run_jobs(jobs, workers: int, desc: str, cache_dir: Path, resume: bool,
              postfix=lambda res: {"last": res[0][0], "success": " ".join(
                  f"{m:g}kg:{sum(r['success'] for r in rows)}/{len(rows)}" for _, m, rows in res)})
     return out
+
+
+def run_side_by_side(specs: list[str], payloads, tasks_path: str, p_dict: dict, desc: str, tables: Path,
+                     cache_dir: Path | None = None, resume: bool = False,
+                     reused: list | None = None) -> list[tuple[str, float, list[dict]]]:
+    """Every method in `specs` on every task of the file (at each payload, or with `payloads` None at
+    its own), side by side in jobs of `chunk_tasks` consecutive tasks (`_side_by_side_job`), `workers`
+    jobs at a time; one table per method in `tables` (`<method>.parquet`, rows in payload then task
+    order). With `cache_dir`, each job's tables go to `<cache_dir>/chunk-<i>/` with its
+    `job_fingerprint`, and with `resume` a job whose tables were planned under the same fingerprint is
+    read back instead (its folder appended to `reused`)."""
+    from pipeline.data.executor import ExecutorConfig, map_jobs
+    from pipeline.planners import rows_table
+    from pipeline.shards import write_table_atomic
+
+    p = EvalParams.from_dict(p_dict)
+    n = len(load_tasks(tasks_path))
+    bounds = [(lo, min(lo + p.chunk_tasks, n)) for lo in range(0, n, p.chunk_tasks)]
+    jobs = [(list(specs), payloads, str(tasks_path), p_dict, c, b) for c, b in enumerate(bounds)]
+    done: dict[int, list] = {}
+
+    def folder(chunk: int) -> Path:
+        return cache_dir / f"chunk-{chunk:03d}"
+
+    todo = []
+    for job in jobs:
+        chunk = job[4]
+        stamp = None if cache_dir is None else _fingerprint_path(folder(chunk) / "job")
+        tables_of = [] if cache_dir is None else [_job_table(folder(chunk), spec) for spec in specs]
+        if (resume and stamp is not None and stamp.exists() and all(t.exists() for t in tables_of)
+                and stamp.read_text().strip() == job_fingerprint(job)):
+            groups = {float(m): [] for m, _ in _payload_groups(load_tasks(tasks_path)[slice(*job[5])], payloads)}
+            res = []
+            for spec, table in zip(specs, tables_of):
+                by_payload = {m: [] for m in groups}
+                for r in _read_rows(table):
+                    by_payload[float(r["payload_kg"])].append(r)
+                res += [(spec, m, rows) for m, rows in by_payload.items()]
+            done[chunk] = res
+            if reused is not None:
+                reused.append(str(folder(chunk)))
+        else:
+            todo.append(job)
+
+    def keep(result):
+        chunk, res = result
+        done[chunk] = res
+        if cache_dir is None:
+            return
+        stamp = _fingerprint_path(folder(chunk) / "job")
+        stamp.unlink(missing_ok=True)  # never a fingerprint beside another run's tables
+        for spec in specs:
+            write_table_atomic(_job_table(folder(chunk), spec), rows_table([r for s, _, rows in res if s == spec
+                                                                            for r in rows]))
+        write_atomic(stamp, (job_fingerprint(jobs[chunk]) + "\n").encode())
+
+    map_jobs(_side_by_side_job, [(job,) for job in todo], ExecutorConfig(kind="local", workers=p.workers),
+             on_result=keep, desc=desc, unit="chunk")
+    merged: dict[tuple[str, float], list[dict]] = {}
+    for chunk in sorted(done):
+        for spec, m, rows in done[chunk]:
+            merged.setdefault((spec, m), []).extend(rows)
+    tables.mkdir(parents=True, exist_ok=True)
+    for spec in specs:
+        write_table_atomic(_job_table(tables, spec), rows_table([r for (s, _), rows in sorted(
+            merged.items(), key=lambda kv: kv[0][1]) if s == spec for r in rows]))
+    return [(spec, m, rows) for (spec, m), rows in merged.items()]
 
 
 def benchmark_tasks(p: EvalParams, path: Path) -> list[Task]:
@@ -369,10 +484,9 @@ def evaluate(p: EvalParams, command: str | None = None) -> dict:
     tasks = benchmark_tasks(p, tasks_path)
 
     # 1. benchmark: methods x payloads
-    jobs = [(spec, [float(m) for m in p.payloads], str(tasks_path), asdict(p), i) for i, spec in enumerate(p.methods)]
     tables = Path(p.tables) if p.tables else out
-    tables.mkdir(parents=True, exist_ok=True)
-    results = _run_jobs(jobs, p.workers, "benchmark", tables, p.resume, reused)
+    results = run_side_by_side(p.methods, [float(m) for m in p.payloads], str(tasks_path), asdict(p), "benchmark",
+                               tables, Path(p.cache) / "benchmark", p.resume, reused)
     by_method: dict[str, list[dict]] = {}
     metrics: dict[str, dict] = {}
     reference_rows = {payload: rows for spec, payload, rows in results if spec == p.reference}

@@ -3,9 +3,9 @@ carry their own payloads (`../shared/benchmarks/mbm/`), reported per scene type 
 
     supernominal evaluate --section evaluate_mbm        (a params section with a `tasks` key)
 
-Planning goes through the evaluation's job mechanism (`pipeline.evaluate._job` / `_run_jobs`: one
-fresh process per method, each task at its own payload); one Parquet table per method is written to
-`out`. The scene type of a task is read from its id, `mbm-<scene type>-<problem number>-<payload>kg`
+Planning goes through the evaluation's side-by-side jobs (`pipeline.evaluate.run_side_by_side`: every
+method in turn on one task before the next, `chunk_tasks` tasks per fresh process, each task at its
+own payload); one Parquet table per method is written to `out`. The scene type of a task is read from its id, `mbm-<scene type>-<problem number>-<payload>kg`
 (everything between `mbm-` and the problem number), so scene types the code has never seen are
 reported under their own name. Metrics (`pipeline.metrics`): success, the union of all methods'
 successes, the static bound, planning time (median, p90), trajectory duration, path length,
@@ -44,7 +44,8 @@ class MbmParams:
     reference: str = "diffusion-ddim/one-hot"  # compared with every other method on the tasks both solve
     budget_s: float = 2.0
     candidates: int = 8  # diffusion: samples per batch
-    workers: int = 1  # planning jobs at a time (one: planning times comparable across methods)
+    workers: int = 1  # side-by-side planning jobs at a time (each plans every method, in turn per task)
+    chunk_tasks: int = 20  # tasks per side-by-side job
     clearance_m: float = DEFAULT_CLEARANCE_M  # every planner keeps this from the obstacles (pipeline.core.clearance)
     seed: int = 2025
     models: str = "models"
@@ -58,9 +59,9 @@ class MbmParams:
             raise ValueError(f"params {section}: unknown key(s) {unknown}")
         p = cls(**raw)
         if (not p.methods or p.budget_s <= 0 or p.workers < 1 or p.candidates < 1 or p.record_tasks < 0
-                or not p.clearance_m >= 0):
+                or not p.clearance_m >= 0 or p.chunk_tasks < 1):
             raise ValueError(f"params {section}: methods non-empty, budget_s > 0, workers >= 1, candidates >= 1, "
-                             "record_tasks >= 0 and clearance_m >= 0 required")
+                             "record_tasks >= 0, clearance_m >= 0 and chunk_tasks >= 1 required")
         from pipeline.evaluate import method_variant
 
         for spec in p.methods:
@@ -70,11 +71,12 @@ class MbmParams:
         return p
 
     def eval_params(self) -> dict:
-        """The EvalParams dict that `pipeline.evaluate._job` builds its planner from."""
+        """The EvalParams dict that `pipeline.evaluate.build_planner` builds the planners from."""
         from pipeline.evaluate import EvalParams
 
         return asdict(EvalParams(out=self.out, seed=self.seed, methods=list(self.methods), reference=self.reference,
                                  budget_s=self.budget_s, candidates=self.candidates, workers=self.workers,
+                                 chunk_tasks=self.chunk_tasks,
                                  clearance_m=self.clearance_m, models=self.models, record_tasks=0))
 
 
@@ -90,7 +92,7 @@ def scene_groups(task_id: str) -> tuple[str, str]:
 
 def evaluate_mbm(p: MbmParams, command: str | None = None) -> dict:
     """Plan every task with every method, write the tables, the metrics, the report and the plot."""
-    from pipeline.evaluate import _run_jobs
+    from pipeline.evaluate import run_side_by_side
     from pipeline.metrics import method_metrics
 
     t_start = time.perf_counter()
@@ -100,8 +102,7 @@ def evaluate_mbm(p: MbmParams, command: str | None = None) -> dict:
     task_map = {t.id: t for t in tasks}
     out = Path(p.out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [(spec, None, str(p.tasks), p.eval_params(), i) for i, spec in enumerate(p.methods)]
-    results = _run_jobs(jobs, p.workers, "mbm", out, False)
+    results = run_side_by_side(p.methods, None, str(p.tasks), p.eval_params(), "mbm", out)
     rows_by_method: dict[str, list[dict]] = {spec: [] for spec in p.methods}
     for spec, _, rows in sorted(results, key=lambda r: (p.methods.index(r[0]), r[1])):
         rows_by_method[spec].extend(rows)

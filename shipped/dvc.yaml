@@ -455,7 +455,6 @@ stages:
       - models/one-hot-x0.pt
       - benchmarks/motion_time.py
       - benchmarks/_report.py
-      - benchmarks/scene_inference.py
       - pipeline/metrics.py
       - pipeline/plan.py
       - pipeline/record.py

@@ -150,8 +150,7 @@ def command_modules(stage: StageDef) -> set[str]:
     if argv[0] == "python":
         script = stage.wdir / argv[1]
         assert script.suffix == ".py" and script.is_file(), f"{stage.label}: {argv[1]!r} is not a script"
-        tree = _parse(script)
-        return _imported(ast.walk(tree), "__main__", False)
+        return set().union(*(_imported(ast.walk(_parse(f)), "__main__", False) for f in script_files(script)))
     assert argv[0] == "supernominal", f"{stage.label} ({stage.cmd!r}): neither supernominal nor a python script"
     try:
         args = _parser().parse_args(argv[1:])
@@ -160,10 +159,30 @@ def command_modules(stage: StageDef) -> set[str]:
     return handler_imports(args.func.__module__, args.func.__name__)
 
 
+def script_files(script: Path) -> set[Path]:
+    """A script and the modules beside it that it imports (`from _report import provenance`), transitively."""
+    seen, todo = set(), [script.resolve()]
+    while todo:
+        f = todo.pop()
+        if f in seen:
+            continue
+        seen.add(f)
+        for node in ast.walk(_parse(f)):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+                names = [node.module]
+            else:
+                continue
+            todo.extend(f.parent / f"{n}.py" for n in names if (f.parent / f"{n}.py").is_file())
+    return seen
+
+
 def command_files(stage: StageDef) -> set[Path]:
-    """Files the command runs besides project modules: a `python SCRIPT.py` stage's script."""
+    """Files the command runs besides project modules: a `python SCRIPT.py` stage's script and the
+    modules beside it that it imports."""
     argv = shlex.split(stage.cmd)
-    return {(stage.wdir / argv[1]).resolve()} if argv[0] == "python" else set()
+    return script_files(stage.wdir / argv[1]) if argv[0] == "python" else set()
 
 
 def is_code(path: Path) -> bool:
@@ -215,9 +234,10 @@ ENTRY_POINT = ROOT / "pipeline/cli.py"  # `supernominal` itself: every such comm
 
 
 def overcovered(stage: StageDef) -> list[str]:
-    """Project code files that the stage's deps cover but its command never imports (the entry point
-    of a `supernominal` command aside): a change there would re-run the stage for nothing."""
-    code = {f for f in (ROOT / PACKAGE).rglob("*.py") if is_code(f)}
+    """Project code files (the package's and the benchmark scripts') that the stage's deps cover but its
+    command never imports (the entry point of a `supernominal` command aside): a change there would
+    re-run the stage for nothing."""
+    code = {f for folder in (PACKAGE, "benchmarks") for f in (ROOT / folder).rglob("*.py") if is_code(f)}
     allowed = stage_modules(stage) | ({ENTRY_POINT} if shlex.split(stage.cmd)[0] == "supernominal" else set())
     return sorted(str(f.relative_to(ROOT)) for f in covered(code, stage.deps) - allowed)
 

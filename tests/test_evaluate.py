@@ -166,3 +166,76 @@ def test_fingerprint_follows_the_checkpoints_not_the_model_sets_inside_the_model
     assert fingerprint() == before
     (models / "one-hot.pt").write_bytes(b"retrained weights")
     assert fingerprint() != before
+
+
+def test_side_by_side_plans_every_method_on_a_task_before_the_next_each_as_if_alone():
+    """`plan_side_by_side`: after one untimed warm-up plan each, the planners take their turns on a
+    task before the next task, each starting with the validator's memos empty (a planner that plans
+    after another would otherwise find the verdicts the first one left), rows in task order."""
+    from pipeline.core import validity
+    from pipeline.planners import make_planner, plan_side_by_side
+    from pipeline.task_sampler import sample_tasks
+
+    tasks = sample_tasks(2, 11, payload_kg=3.0, prefix="s", progress=False)
+    calls = []
+
+    def logged(planner, name):
+        plan = planner.plan
+
+        def wrapper(task, deadline):
+            calls.append((name, task.id, len(validity._MEMO)))
+            return plan(task, deadline)
+        planner.plan = wrapper
+        return planner
+
+    planners = {name: logged(make_planner(name, budget_s=1.0, seed=0), name) for name in ("toppra-torque", "plan-filter")}
+    rows = plan_side_by_side(planners, tasks, warmup=1, warmup_budget_s=0.5)
+    ids = [t.id for t in tasks]
+    assert [c[:2] for c in calls] == [("toppra-torque", ids[0]), ("plan-filter", ids[0]),  # the warm-ups
+                                      ("toppra-torque", ids[0]), ("plan-filter", ids[0]),
+                                      ("toppra-torque", ids[1]), ("plan-filter", ids[1])]
+    assert all(memo == 0 for _, _, memo in calls[2:])
+    assert len(validity._MEMO) > 0  # the planners did leave verdicts behind them
+    for name, planner_rows in rows.items():
+        assert [r["task_id"] for r in planner_rows] == ids and all(r["method"] == name for r in planner_rows)
+        assert any(r["success"] for r in planner_rows)
+
+
+def test_side_by_side_jobs_split_the_tasks_and_keep_payload_then_task_order(tmp_path):
+    """`run_side_by_side` in jobs of one task each: every method's table holds every task at every
+    payload, in payload then task order, as one job over all tasks gives; with a cache folder and
+    `resume`, the same jobs are read back, and a changed setting plans them again."""
+    from dataclasses import asdict
+
+    from pipeline.core.tasks import save_tasks
+    from pipeline.evaluate import run_side_by_side
+    from pipeline.task_sampler import sample_tasks
+
+    tasks_path = tmp_path / "tasks.json"
+    tasks = sample_tasks(3, 5, payload_kg=3.0, prefix="c", progress=False)
+    save_tasks(tasks_path, tasks)
+    specs = ["toppra-torque", "plan-filter"]
+    settings = asdict(EvalParams(budget_s=0.5, models=str(tmp_path / "models"), workers=2, chunk_tasks=1))
+
+    def run(settings, cache=None, resume=False, out="tables"):
+        reused = []
+        res = run_side_by_side(specs, [40.0, 45.0], str(tasks_path), settings, "test", tmp_path / out, cache,
+                               resume, reused)  # above what the Panda holds: refused at once
+        return res, reused
+
+    res, reused = run(settings, tmp_path / "cache", resume=True)
+    assert reused == [] and sorted((s, m) for s, m, _ in res) == sorted((s, m) for s in specs for m in (40.0, 45.0))
+    for spec in specs:
+        table = pq.read_table(tmp_path / "tables" / f"{file_token(spec)}.parquet")
+        assert table.column("payload_kg").to_pylist() == [40.0] * 3 + [45.0] * 3
+        assert table.column("task_id").to_pylist() == [t.id for t in tasks] * 2
+        assert not any(table.column("success").to_pylist())
+    one_job, _ = run({**settings, "chunk_tasks": 3}, out="one-job")
+    for spec in specs:
+        a, b = (pq.read_table(tmp_path / d / f"{file_token(spec)}.parquet") for d in ("tables", "one-job"))
+        assert a.column("task_id").to_pylist() == b.column("task_id").to_pylist()
+        assert a.column("failure").to_pylist() == b.column("failure").to_pylist()
+    _, reused = run(settings, tmp_path / "cache", resume=True)
+    assert reused == [str(tmp_path / "cache" / f"chunk-{i:03d}") for i in range(3)]
+    _, reused = run({**settings, "budget_s": 0.6}, tmp_path / "cache", resume=True)
+    assert reused == []

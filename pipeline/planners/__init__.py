@@ -91,6 +91,46 @@ def plan_tasks(planner: Planner, tasks, progress: bool = True) -> list[dict]:
     return rows
 
 
+def forget_memos() -> None:
+    """Forget the validator's and the execution check's remembered verdicts and the endpoints'
+    clearances: a planner that plans a task after another would otherwise find the verdicts of the
+    states they share, and plan faster than it would alone."""
+    from pipeline.core import clearance, execution, validity
+
+    clearance._endpoint_clearances.cache_clear()
+    validity._MEMO.clear()
+    validity._COLLISION_MEMO.clear()
+    execution._MEMO.clear()
+
+
+def plan_side_by_side(planners: dict[str, Planner], tasks, warmup: int = 0,
+                      warmup_budget_s: float | None = None) -> dict[str, list[dict]]:
+    """Every planner on every task, the planners in turn on one task before the next task (side by side:
+    the machine's drift in speed falls on all of them alike), each after `forget_memos`, as if it
+    planned alone; one SPEC section 5 row each (`run_task`), per planner in task order. First every
+    planner is prepared and plans the first `warmup` tasks, untimed and discarded (lazy imports,
+    allocations, TorchScript's profiling runs), each within `warmup_budget_s` (default: its own budget)."""
+    import time
+
+    from pipeline.core.validity import Validator
+
+    validator = Validator()
+    for planner in planners.values():
+        planner.prepare()
+        for task in list(tasks)[:warmup]:
+            budget = planner.time_budget_s if warmup_budget_s is None else min(warmup_budget_s, planner.time_budget_s)
+            try:
+                planner.plan(task, time.perf_counter() + budget)
+            except Exception:  # noqa: BLE001 - a warm-up is discarded; the timed run records any error
+                pass
+    rows: dict[str, list[dict]] = {name: [] for name in planners}
+    for task in tasks:
+        for name, planner in planners.items():
+            forget_memos()
+            rows[name].append(run_task(planner, task, validator))
+    return rows
+
+
 def rows_table(rows: list[dict]) -> pa.Table:
     from pipeline.shards import TRAJECTORY_FIELDS, rows_to_table
 
