@@ -5,12 +5,13 @@ carry their own payloads (`../shared/benchmarks/mbm/`), reported per scene type 
 
 Planning goes through the evaluation's side-by-side jobs (`pipeline.evaluate.run_side_by_side`: every
 method in turn on one task before the next, `chunk_tasks` tasks per fresh process, each task at its
-own payload); one Parquet table per method is written to `out`. The scene type of a task is read from its id, `mbm-<scene type>-<problem number>-<payload>kg`
-(everything between `mbm-` and the problem number), so scene types the code has never seen are
-reported under their own name. Metrics (`pipeline.metrics`): success, the union of all methods'
-successes, the static bound, planning time (median, p90), trajectory duration, path length,
-plan + execute, over all tasks and over the tasks that the reference and each other method both
-solve; SPEC 8 executable rate and torque rate; minimum clearance.
+own payload); one Parquet table per method is written to `out`. The scene type of a task is read
+from its id, `mbm-<scene type>-<problem number>-<payload>kg` (everything between `mbm-` and the
+problem number), so scene types the code has never seen are reported under their own name.
+Metrics (`pipeline.metrics`): success, the union of all methods' successes, the static bound,
+planning time (median, p90), trajectory duration, path length, plan + execute, over all tasks and
+over the tasks that the reference and each other method both solve; SPEC 8 executable rate and
+torque rate; minimum clearance.
 """
 
 from __future__ import annotations

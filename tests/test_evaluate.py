@@ -188,7 +188,8 @@ def test_side_by_side_plans_every_method_on_a_task_before_the_next_each_as_if_al
         planner.plan = wrapper
         return planner
 
-    planners = {name: logged(make_planner(name, budget_s=1.0, seed=0), name) for name in ("toppra-torque", "plan-filter")}
+    planners = {name: logged(make_planner(name, budget_s=1.0, seed=0), name)
+                for name in ("toppra-torque", "plan-filter")}
     rows = plan_side_by_side(planners, tasks, warmup=1, warmup_budget_s=0.5)
     ids = [t.id for t in tasks]
     assert [c[:2] for c in calls] == [("toppra-torque", ids[0]), ("plan-filter", ids[0]),  # the warm-ups

@@ -33,9 +33,8 @@ class FallbackPlanner(Planner):
         self.primary, self.fallback = primary, fallback
         self.time_budget_s = time_budget_s
         self.diffusion_share = float(diffusion_share)
-        self.name = f"{primary.name.split('/')[0]}+{fallback.name}"
-        if "/" in primary.name:  # the encoding, as the diffusion methods' names carry it
-            self.name += "/" + primary.name.split("/", 1)[1]
+        method, slash, encoding = primary.name.partition("/")  # the encoding, as the diffusion methods' names carry it
+        self.name = f"{method}+{fallback.name}{slash}{encoding}"
 
     @property
     def clearance_m(self) -> float:
