@@ -150,10 +150,12 @@ def write_report(summary: dict, out: Path) -> None:
     payloads = list(next(iter(metrics.values())).keys())
     lines = ["# Evaluation report", "",
              f"{p['n_tasks']} tabletop tasks (SPEC section 3, seed {p['seed']}, `tasks.json`) x payloads "
-             f"{', '.join(payloads)}; budget {p['budget_s']} s per task; every row re-validated by SPEC section 6. "
+             f"{', '.join(payloads)}; budget {p['budget_s']} s per task; the methods side by side (each in turn on a "
+             f"task before the next task, {p.get('chunk_tasks', 20)} tasks per job, {p['workers']} job(s) at a time); "
+             "every row re-validated by SPEC section 6. "
              f"Wall time {summary['wall_s']} s"
-             + (f" ({summary['reused_tables']} trajectory tables read back from an earlier run of the same tasks and "
-                "models, `resume`: their planning time is not in it)" if summary.get("reused_tables") else "")
+             + (f" (the trajectory tables of {summary['reused_tables']} jobs read back from an earlier run of the same "
+                "tasks and models, `resume`: their planning time is not in it)" if summary.get("reused_tables") else "")
              + ". Reproduce: `supernominal evaluate --section <profile>`.", "",
              "## Success rate and time to first valid solution", "",
              "| method | " + " | ".join(f"{pl} success | {pl} median s | {pl} mean s" for pl in payloads) + " |",
@@ -281,7 +283,9 @@ def write_mbm_report(summary: dict, out: Path) -> None:
              f"{summary['tasks']} tasks from `{summary['tasks_file']}` (evaluation only: nothing is trained or tuned on "
              f"them), each at its own payload; scene types {', '.join(summary['scene_types'])} "
              f"({', '.join(f'{k} {v}' for k, v in summary['tasks_per_scene'].items())} tasks), read from the task ids. "
-             f"Methods {', '.join(methods)}; budget {p['budget_s']} s per task, {p['workers']} planning job(s) at a time; "
+             f"Methods {', '.join(methods)}; budget {p['budget_s']} s per task; the methods side by side (each in turn "
+             f"on a task before the next task, {p.get('chunk_tasks', 20)} tasks per job, {p['workers']} job(s) at a "
+             "time); "
              "every row re-validated by SPEC section 6.", "",
              "Success counts valid rows (SPEC 6). Union: tasks that at least one method solves. Static bound: tasks "
              "whose start and goal hold the payload at rest (an upper bound on any method). Plan time is over all "
