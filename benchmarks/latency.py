@@ -12,8 +12,8 @@ batches on the trailing schedule), first tries from t=99 or t=60, more steps on 
 try, best-of-8 from the start, a first round of one batch of 2, no collision screening of paths
 before their time scaling, oneDNN convolutions, first tries through the checkpoint's own network
 instead of its -x0 sibling, and the same pipeline around randomly initialized networks (what the
-networks add). The planners run one after the other over all tasks, or with --interleave task by
-task (each keeps its own random stream). torch runs with one intra-op thread. Prints a JSON report (median / p90 / mean ms and
+networks add). The planners run one after the other over all tasks, or with --interleave side by
+side, task by task (each keeps its own random stream). torch runs with one intra-op thread. Prints a JSON report (median / p90 / mean ms and
 success, and the median over the solved tasks) and writes it to --out.
 """
 
@@ -37,24 +37,25 @@ def summary(rows) -> dict:
 
 
 def measure(planners: dict, tasks, validator, interleave: bool = False) -> dict:
-    """Every planner on every task: one planner after the other over all tasks (as the evaluation
-    runs them: each plans back to back), or with `interleave` task by task (all planners on the first
-    task, then on the second, ...), so that a slow spell of the machine falls on all of them alike but
-    each plan starts after the others' work (its code and data partly out of the caches). Each
-    planner keeps its own random stream either way."""
+    """Every planner on every task, after three untimed warm-up tasks each (allocations, lazy imports,
+    TorchScript's profiling runs; at 9 kg the first task fails at its endpoints before any sampling):
+    one planner after the other over all tasks (each plans back to back, its code and data in the
+    caches), or with `interleave` side by side (`pipeline.planners.plan_side_by_side`: all planners on
+    the first task, then on the second, ..., each as if alone), so that a slow spell of the machine
+    falls on all of them alike but each plan starts after the others' work. Each planner keeps its
+    own random stream either way."""
+    from pipeline.planners import plan_side_by_side
     from pipeline.planners.base import run_task
 
-    rows = {name: [] for name in planners}
-    for name, planner in planners.items():
-        planner.prepare()
-        for task in tasks[:3]:  # warm-up (allocations, lazy imports, TorchScript's profiling runs); at 9 kg
-            run_task(planner, task, validator)  # the first task fails at its endpoints before any sampling
-        if not interleave:
-            rows[name] = [run_task(planner, t, validator) for t in tasks]
     if interleave:
-        for task in tasks:
-            for name, planner in planners.items():
-                rows[name].append(run_task(planner, task, validator))
+        rows = plan_side_by_side(planners, tasks, warmup=3)
+    else:
+        rows = {}
+        for name, planner in planners.items():
+            planner.prepare()
+            for task in tasks[:3]:
+                run_task(planner, task, validator)
+            rows[name] = [run_task(planner, t, validator) for t in tasks]
     return {name: summary(r) for name, r in rows.items()}
 
 
