@@ -473,7 +473,7 @@ stages:
   latency:
     wdir: ..
     cmd: >-
-      python benchmarks/latency.py --tasks reports/eval/tasks.json --n 100 --payload 3 6 9
+      python benchmarks/latency.py --tasks reports/eval/tasks.json --n 100 --payload 3 6 9 --interleave
       --out reports/latency/payloads.json
     deps:
       - reports/eval/tasks.json

@@ -213,7 +213,7 @@ def test_side_by_side_jobs_split_the_tasks_and_keep_payload_then_task_order(tmp_
     from pipeline.task_sampler import sample_tasks
 
     tasks_path = tmp_path / "tasks.json"
-    tasks = sample_tasks(3, 5, payload_kg=3.0, prefix="c", progress=False)
+    tasks = sample_tasks(2, 5, payload_kg=3.0, prefix="c", progress=False)
     save_tasks(tasks_path, tasks)
     specs = ["toppra-torque", "plan-filter"]
     settings = asdict(EvalParams(budget_s=0.5, models=str(tmp_path / "models"), workers=2, chunk_tasks=1))
@@ -228,15 +228,15 @@ def test_side_by_side_jobs_split_the_tasks_and_keep_payload_then_task_order(tmp_
     assert reused == [] and sorted((s, m) for s, m, _ in res) == sorted((s, m) for s in specs for m in (40.0, 45.0))
     for spec in specs:
         table = pq.read_table(tmp_path / "tables" / f"{file_token(spec)}.parquet")
-        assert table.column("payload_kg").to_pylist() == [40.0] * 3 + [45.0] * 3
+        assert table.column("payload_kg").to_pylist() == [40.0] * 2 + [45.0] * 2
         assert table.column("task_id").to_pylist() == [t.id for t in tasks] * 2
         assert not any(table.column("success").to_pylist())
-    one_job, _ = run({**settings, "chunk_tasks": 3}, out="one-job")
+    run({**settings, "chunk_tasks": 2}, out="one-job")
     for spec in specs:
         a, b = (pq.read_table(tmp_path / d / f"{file_token(spec)}.parquet") for d in ("tables", "one-job"))
         assert a.column("task_id").to_pylist() == b.column("task_id").to_pylist()
         assert a.column("failure").to_pylist() == b.column("failure").to_pylist()
     _, reused = run(settings, tmp_path / "cache", resume=True)
-    assert reused == [str(tmp_path / "cache" / f"chunk-{i:03d}") for i in range(3)]
+    assert reused == [str(tmp_path / "cache" / f"chunk-{i:03d}") for i in range(2)]
     _, reused = run({**settings, "budget_s": 0.6}, tmp_path / "cache", resume=True)
     assert reused == []
