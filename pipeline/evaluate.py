@@ -304,7 +304,8 @@ def run_side_by_side(specs: list[str], payloads, tasks_path: str, p_dict: dict, 
     from pipeline.shards import write_table_atomic
 
     p = EvalParams.from_dict(p_dict)
-    n = len(load_tasks(tasks_path))
+    tasks = load_tasks(tasks_path)
+    n = len(tasks)
     bounds = [(lo, min(lo + p.chunk_tasks, n)) for lo in range(0, n, p.chunk_tasks)]
     jobs = [(list(specs), payloads, str(tasks_path), p_dict, c, b) for c, b in enumerate(bounds)]
     done: dict[int, list] = {}
@@ -319,10 +320,10 @@ def run_side_by_side(specs: list[str], payloads, tasks_path: str, p_dict: dict, 
         tables_of = [] if cache_dir is None else [_job_table(folder(chunk), spec) for spec in specs]
         if (resume and stamp is not None and stamp.exists() and all(t.exists() for t in tables_of)
                 and stamp.read_text().strip() == job_fingerprint(job)):
-            groups = {float(m): [] for m, _ in _payload_groups(load_tasks(tasks_path)[slice(*job[5])], payloads)}
+            job_payloads = [m for m, _ in _payload_groups(tasks[slice(*job[5])], payloads)]
             res = []
             for spec, table in zip(specs, tables_of):
-                by_payload = {m: [] for m in groups}
+                by_payload = {m: [] for m in job_payloads}
                 for r in _read_rows(table):
                     by_payload[float(r["payload_kg"])].append(r)
                 res += [(spec, m, rows) for m, rows in by_payload.items()]

@@ -137,6 +137,12 @@ def plot_workspace(fractions: dict, workspace: dict, out: Path) -> None:
     _save(fig, out / "workspace_heatmaps.png")
 
 
+def _side_by_side(p: dict) -> str:
+    """How an evaluation's params (`EvalParams`, `MbmParams`) plan the methods, for the report pages."""
+    return (f"the methods side by side (each in turn on a task before the next task, {p['chunk_tasks']} tasks per "
+            f"job, {p['workers']} job(s) at a time)")
+
+
 def write_report(summary: dict, out: Path) -> None:
     p = summary["params"]
     metrics = summary["benchmark"]
@@ -150,8 +156,7 @@ def write_report(summary: dict, out: Path) -> None:
     payloads = list(next(iter(metrics.values())).keys())
     lines = ["# Evaluation report", "",
              f"{p['n_tasks']} tabletop tasks (SPEC section 3, seed {p['seed']}, `tasks.json`) x payloads "
-             f"{', '.join(payloads)}; budget {p['budget_s']} s per task; the methods side by side (each in turn on a "
-             f"task before the next task, {p.get('chunk_tasks', 20)} tasks per job, {p['workers']} job(s) at a time); "
+             f"{', '.join(payloads)}; budget {p['budget_s']} s per task; {_side_by_side(p)}; "
              "every row re-validated by SPEC section 6. "
              f"Wall time {summary['wall_s']} s"
              + (f" (the trajectory tables of {summary['reused_tables']} jobs read back from an earlier run of the same "
@@ -283,9 +288,7 @@ def write_mbm_report(summary: dict, out: Path) -> None:
              f"{summary['tasks']} tasks from `{summary['tasks_file']}` (evaluation only: nothing is trained or tuned on "
              f"them), each at its own payload; scene types {', '.join(summary['scene_types'])} "
              f"({', '.join(f'{k} {v}' for k, v in summary['tasks_per_scene'].items())} tasks), read from the task ids. "
-             f"Methods {', '.join(methods)}; budget {p['budget_s']} s per task; the methods side by side (each in turn "
-             f"on a task before the next task, {p.get('chunk_tasks', 20)} tasks per job, {p['workers']} job(s) at a "
-             "time); "
+             f"Methods {', '.join(methods)}; budget {p['budget_s']} s per task; {_side_by_side(p)}; "
              "every row re-validated by SPEC section 6.", "",
              "Success counts valid rows (SPEC 6). Union: tasks that at least one method solves. Static bound: tasks "
              "whose start and goal hold the payload at rest (an upper bound on any method). Plan time is over all "
