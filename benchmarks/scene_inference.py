@@ -4,7 +4,7 @@ by variants of `diffusion-ddim` that switch one part at a time.
 
     python benchmarks/scene_inference.py [--per-family 20] [--families shelf cage bin clutter under]
         [--payloads 3 5 7] [--budget 2] [--seed 90210] [--checkpoint PATH] [--variants NAME ...]
-        [--slower-than SECONDS] [--out reports/scene_inference.json]
+        [--also NAME=PATH ...] [--slower-than SECONDS] [--out reports/scene_inference.json]
 
 Tasks: `pipeline.task_sampler.sample_task(..., family=f)` from `numpy.random.default_rng(--seed)` (a
 seed other than the training data's), each at every payload. Variants (`VARIANTS`): the default
@@ -27,13 +27,15 @@ around random weights. With `--slower-than S`, a first pass plans every task wit
 planner and keeps the tasks on which it took over S seconds (and whose endpoints hold the payload):
 the tasks where the avoidance runs, on which the variants are then compared; every variant plans a
 task before the next task (side by side, so that the machine's drift in speed falls on all of them
-alike), each with the validator's memos emptied first, as if it planned alone
-(`pipeline.planners.plan_side_by_side`). The
-network is `--checkpoint` (default: `sampling.default_checkpoint`, the scene model when there is
-one). Prints success and median plan time per variant, family and payload, and writes them, with the
-medians of duration and plan time over the tasks that each variant and the first one named both
-solve, and with the command, git commit and date, to `--out` (atomically). Only these procedural
-scenes are used here, never the third-party benchmark tasks.
+alike), after one untimed warm-up plan each (0.5 s at most), each with the validator's memos emptied
+first, as if it planned alone (`pipeline.planners.plan_side_by_side`). The network is `--checkpoint` (default:
+`sampling.default_checkpoint`, the scene model when there is one); `--also NAME=PATH` (repeatable)
+plans the same variants with another network too, side by side with the first, reported as
+`<variant>@NAME` (to compare networks trained on other data; `random-weights` is planned once, with
+the first network's architecture). Prints success and median plan time per variant, family and
+payload, and writes them, with the medians of duration and plan time over the tasks that each
+variant and the first one named both solve, and with the command, git commit and date, to `--out`
+(atomically). Only these procedural scenes are used here, never the third-party benchmark tasks.
 """
 
 from __future__ import annotations
@@ -122,6 +124,16 @@ def build(variant: dict, checkpoint: str, budget_s: float, seed: int):
     return planner
 
 
+def variant_of(name: str) -> str:
+    """'no-escape@15k' -> 'no-escape'."""
+    return name.partition("@")[0]
+
+
+def network_of(name: str) -> str:
+    """'no-escape@15k' -> '@15k', the key of its network; '' for the first network's variants."""
+    return name[len(variant_of(name)):]
+
+
 def failure_kind(failure: str) -> str:
     """A failure reason without its numbers: the endpoints' static torque, or the last candidate's
     reason up to its first colon (the SPEC section, or the refiner's reason)."""
@@ -159,6 +171,8 @@ def main(argv=None) -> int:
     add_held_out_arguments(ap)
     ap.add_argument("--checkpoint", help="the network (default: sampling.default_checkpoint)")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
+    ap.add_argument("--also", action="append", default=[], metavar="NAME=PATH",
+                    help="plan the variants with this network too, reported as <variant>@NAME")
     ap.add_argument("--slower-than", type=float, default=None, metavar="SECONDS",
                     help="compare the variants only on the tasks the default planner takes over this long on")
     ap.add_argument("--out", default="reports/scene_inference.json")
@@ -171,6 +185,14 @@ def main(argv=None) -> int:
             ap.error(f"--families: unknown family {family!r}; one of {list(ALLOWED_FAMILIES)}")
     if args.per_family < 1 or args.budget <= 0:
         ap.error("--per-family must be >= 1 and --budget > 0")
+    networks = {}  # suffix of the variant names -> checkpoint, besides the first network
+    for item in args.also:
+        name, _, path = item.partition("=")
+        if not name or not path or "@" in name or f"@{name}" in networks:
+            ap.error(f"--also: expected a new NAME=PATH (NAME without '@'), got {item!r}")
+        if not Path(path).is_file():
+            ap.error(f"--also: no checkpoint at {path}")
+        networks[f"@{name}"] = path
 
     from pipeline.core.tasks import write_atomic
     from pipeline.core.validity import Validator
@@ -185,10 +207,15 @@ def main(argv=None) -> int:
     print(f"{len(base)} tasks sampled in {time.perf_counter() - t0:.1f} s; network {checkpoint}", file=sys.stderr)
     tasks = [t.with_payload(p) for p in args.payloads for t in base]
     validator = Validator()
+    networks = {"": checkpoint, **networks}
+    # random weights replace every trained weight: planned once, whatever the networks compared
+    names = [f"{variant}{suffix}" for suffix in networks for variant in args.variants
+             if not suffix or "random_weights" not in VARIANTS[variant]]
     report = {**provenance("scene_inference.py", argv),
-              "checkpoint": checkpoint, "task_seed": args.seed, "families": args.families, "per_family": args.per_family,
+              "checkpoint": checkpoint, "also": {suffix[1:]: path for suffix, path in networks.items() if suffix},
+              "task_seed": args.seed, "families": args.families, "per_family": args.per_family,
               "payloads_kg": args.payloads, "budget_s": args.budget, "variants": {}}
-    print(f"{'variant':26s} {'all':>12s} " + " ".join(f"{f:>10s}" for f in args.families)
+    print(f"{'variant':32s} {'all':>12s} " + " ".join(f"{f:>10s}" for f in args.families)
           + " " + " ".join(f"{p:>8g}kg" for p in args.payloads) + "   median ms")
     if args.slower_than is not None:
         seed_process(1)
@@ -201,20 +228,21 @@ def main(argv=None) -> int:
         report["tasks_kept"] = [[t.id, t.payload_kg] for t in tasks]
         print(f"{len(tasks)} of {len(first)} tasks took the default over {args.slower_than:g} s", file=sys.stderr)
     seed_process(1)
-    planners = {name: build(VARIANTS[name], checkpoint, args.budget, 0) for name in args.variants}
-    rows_of = plan_side_by_side(planners, tasks)  # every variant on a task before the next, as if alone
+    planners = {name: build(VARIANTS[variant_of(name)], networks[network_of(name)], args.budget, 0) for name in names}
+    # every variant on a task before the next, as if alone, after one untimed warm-up plan each
+    rows_of = plan_side_by_side(planners, tasks, warmup=1, warmup_budget_s=0.5)
     for rows in rows_of.values():
         for task, row in zip(tasks, rows):
             row["family"] = task.id.rsplit("-", 1)[0]
-    for name in args.variants:
+    for name in names:
         rows = rows_of[name]
-        entry = {"settings": VARIANTS[name], "all": summary(rows),
+        entry = {"settings": VARIANTS[variant_of(name)], "checkpoint": networks[network_of(name)], "all": summary(rows),
                  "family": {f: summary([r for r in rows if r["family"] == f]) for f in args.families},
                  "payload": {f"{p:g}": summary([r for r in rows if r["payload_kg"] == p]) for p in args.payloads},
                  "failures": {}}
-        reference = rows_of[args.variants[0]]
-        if name != args.variants[0]:
-            entry[f"against_{args.variants[0]}"] = {
+        reference = rows_of[names[0]]
+        if name != names[0]:
+            entry[f"against_{names[0]}"] = {
                 "all": paired(rows, reference),
                 "payload": {f"{p:g}": paired([r for r in rows if r["payload_kg"] == p],
                                              [r for r in reference if r["payload_kg"] == p]) for p in args.payloads}}
@@ -225,7 +253,7 @@ def main(argv=None) -> int:
         report["variants"][name] = entry
         a = entry["all"]
         rate = lambda part: "-" if part["success_rate"] is None else f"{part['success_rate']:.2f}"
-        print(f"{name:26s} {a['success']:4d}/{a['tasks']:<4d}   "
+        print(f"{name:32s} {a['success']:4d}/{a['tasks']:<4d}   "
               + " ".join(f"{rate(entry['family'][f]):>10s}" for f in args.families) + " "
               + " ".join(f"{rate(entry['payload'][f'{p:g}']):>10s}" for p in args.payloads)
               + f"   {a['plan_time_median_ms'] if a['plan_time_median_ms'] is not None else float('nan'):.1f}", flush=True)
