@@ -73,12 +73,14 @@ class EvalParams:
             raise ValueError("params evaluate: n_tasks >= 1, budget_s > 0, payloads >= 0, clearance_m >= 0 and "
                              "chunk_tasks >= 1 required")
         for spec in p.methods:
-            method_variant(spec)
+            method_variant(spec, p.models)
         return p
 
 
 DIFFUSION_VARIANTS = ("blind", "random")  # `<spec>@blind`: the scene-blind models/<encoding>.pt (the paper's
-# configuration); `<spec>@random`: the default networks with randomly initialized weights (what training adds)
+# configuration); `<spec>@random`: the default networks with randomly initialized weights (what training adds);
+# besides these, `<spec>@<folder>`: the default networks of the folder `<models>/<folder>` (`model_folder`),
+# e.g. `@mix-15k` for models/mix-15k/, networks trained on other data
 ABLATIONS = {  # `<spec>@<name>`: the default planner with one part of its scene-aware inference changed
     "guided": {"guidance_beta": 0.05},  # the denoising's collision guidance on (off by default)
     "no-avoidance": {"avoid_steps": 0},  # without the refiner's covariant collision avoidance
@@ -95,15 +97,27 @@ def split_method(spec: str) -> tuple[str, str]:
     return spec, "one-hot"
 
 
-def method_variant(spec: str) -> str:
-    """'' or the `@variant` of a diffusion method spec (DIFFUSION_VARIANTS, ABLATIONS); ValueError for any other."""
+def method_variant(spec: str, models: str | Path | None = None) -> str:
+    """'' or the `@variant` of a diffusion method spec (DIFFUSION_VARIANTS, ABLATIONS, or with `models` a
+    folder of networks inside it, `model_folder`); ValueError for any other."""
     base, sep, variant = spec.partition("@")
     if not sep:
         return ""
     known = list(DIFFUSION_VARIANTS) + list(ABLATIONS)
-    if not base.startswith("diffusion-") or variant not in known:
-        raise ValueError(f"method {spec!r}: only diffusion methods take a variant, one of {known}")
-    return variant
+    if base.startswith("diffusion-") and (variant in known or model_folder(variant, models) is not None):
+        return variant
+    folders = f" or a folder of networks in {models}" if models is not None else ""
+    raise ValueError(f"method {spec!r}: only diffusion methods take a variant, one of {known}{folders}")
+
+
+def model_folder(variant: str, models: str | Path | None) -> Path | None:
+    """`<models>/<variant>` when the variant names a folder of networks there (not a named variant, no
+    path separators), else None: `<spec>@<folder>` plans with that folder's default networks."""
+    if (models is None or not variant or variant in DIFFUSION_VARIANTS or variant in ABLATIONS
+            or variant in (".", "..") or "/" in variant or "\\" in variant):
+        return None
+    folder = Path(models) / variant
+    return folder if folder.is_dir() else None
 
 
 def file_token(spec: str) -> str:
@@ -121,13 +135,14 @@ def build_planner(spec: str, p: EvalParams, seed: int):
     from pipeline.planners import make_planner
 
     method, enc = split_method(spec)
-    variant = method_variant(spec)
+    variant = method_variant(spec, p.models)
     ckpt = None
     if method.startswith("diffusion"):
         from pipeline.diffusion.sampling import default_checkpoint
 
         base = enc.split("/")[0]
-        ckpt = str(Path(p.models) / f"{base}.pt" if variant == "blind" else default_checkpoint(base, Path(p.models)))
+        folder = model_folder(variant, p.models) or Path(p.models)
+        ckpt = str(folder / f"{base}.pt" if variant == "blind" else default_checkpoint(base, folder))
     planner = make_planner(method, encoding=enc, checkpoint=ckpt, budget_s=p.budget_s, seed=seed,
                            candidates=p.candidates, clearance_m=p.clearance_m, **ABLATIONS.get(variant, {}))
     if variant == "random":
@@ -190,17 +205,20 @@ _UNPLANNED_KEYS = ("out", "metrics", "tables", "cache", "resume", "workers", "re
 
 
 @lru_cache(maxsize=8)
-def _code_and_models_digest(models: str) -> str:
+def _code_and_models_digest(models: str, folders: tuple[str, ...] = ()) -> str:
     """sha256 over the package's Python sources and the files directly in `models` (names and
-    contents), where every checkpoint a job reads lies (`<models>/<name>.pt`); folders inside it are
-    other model sets (the quick pipeline writes `models/repro/`) and leave the digest alone."""
+    contents), where every checkpoint a job reads lies (`<models>/<name>.pt`), and in each of the
+    `folders` inside it that the job's `@<folder>` variants read; other folders inside it are other
+    model sets (the quick pipeline writes `models/repro/`) and leave the digest alone."""
     import hashlib
 
     import pipeline
 
     package, model_dir = Path(pipeline.__file__).resolve().parent, Path(models)
     h = hashlib.sha256()
-    for root, files in ((package, package.rglob("*.py")), (model_dir, model_dir.glob("*"))):
+    sources = [(package, package.rglob("*.py")), (model_dir, model_dir.glob("*"))]
+    sources += [(model_dir, (model_dir / folder).glob("*")) for folder in folders]
+    for root, files in sources:
         for f in sorted(f for f in files if f.is_file()):
             h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
     return h.hexdigest()
@@ -216,7 +234,11 @@ def job_fingerprint(job) -> str:
 
     key, tasks_path, p_dict = [job[0], job[1], *job[4:]], job[2], job[3]
     settings = {k: v for k, v in p_dict.items() if k not in _UNPLANNED_KEYS}
-    h = hashlib.sha256(_code_and_models_digest(str(p_dict.get("models", "models"))).encode())
+    models = str(p_dict.get("models", "models"))
+    specs = job[0] if isinstance(job[0], (list, tuple)) else [job[0]]
+    folders = tuple(sorted({spec.partition("@")[2] for spec in specs
+                            if model_folder(spec.partition("@")[2], models) is not None}))
+    h = hashlib.sha256(_code_and_models_digest(models, folders).encode())
     h.update(json.dumps([key, settings], sort_keys=True, default=str).encode())
     h.update(Path(tasks_path).read_bytes())
     return h.hexdigest()[:32]

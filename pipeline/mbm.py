@@ -66,7 +66,7 @@ class MbmParams:
         from pipeline.evaluate import method_variant
 
         for spec in p.methods:
-            method_variant(spec)
+            method_variant(spec, p.models)
         if p.reference not in p.methods:
             raise ValueError(f"params {section}: reference {p.reference!r} is not one of the methods {p.methods}")
         return p

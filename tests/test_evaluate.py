@@ -90,6 +90,51 @@ def test_method_specs_name_their_encoding_and_variant():
         EvalParams.from_dict({"methods": ["diffusion-ddim/one-hot@nope"]})
 
 
+def test_a_folder_variant_plans_with_that_folders_networks_and_fingerprints_them(tmp_path):
+    """`<spec>@<folder>` takes the default networks of `<models>/<folder>` (here the scene models of the
+    three-times-larger mix beside those of the mix); a folder that is not there is refused; the job
+    fingerprint follows the folder's files for jobs that name it, and only for those."""
+    import shutil
+    from dataclasses import asdict
+
+    import torch
+
+    from pipeline.evaluate import _code_and_models_digest, build_planner, job_fingerprint, method_variant
+
+    models = tmp_path / "models"
+    (models / "larger").mkdir(parents=True)
+    for name in ("one-hot-scene.pt", "one-hot-scene-x0.pt"):
+        shutil.copy(MODELS / name, models / name)
+        shutil.copy(MODELS / "mix-15k" / name, models / "larger" / name)
+    p = EvalParams(models=str(models), methods=["diffusion-ddim/one-hot", "diffusion-ddim/one-hot@larger"])
+    assert method_variant("diffusion-ddim/one-hot@larger", models) == "larger"
+    for bad in ("diffusion-ddim/one-hot@missing", "diffusion-ddim/one-hot@..", "toppra-torque@larger"):
+        with pytest.raises(ValueError, match="variant"):
+            method_variant(bad, models)
+    with pytest.raises(ValueError, match="variant"):
+        EvalParams.from_dict({"models": str(models), "methods": ["diffusion-ddim/one-hot@missing"]})
+
+    def weights(spec):
+        return torch.cat([prm.detach().flatten() for prm in build_planner(spec, p, 0).model.parameters()])
+
+    def saved(path):
+        from pipeline.diffusion.checkpoint import load_checkpoint
+        return torch.cat([prm.detach().flatten() for prm in load_checkpoint(path)[0].parameters()])
+
+    assert torch.equal(weights("diffusion-ddim/one-hot@larger"), saved(models / "larger" / "one-hot-scene.pt"))
+    assert torch.equal(weights("diffusion-ddim/one-hot"), saved(models / "one-hot-scene.pt"))
+    assert not torch.equal(saved(models / "larger" / "one-hot-scene.pt"), saved(models / "one-hot-scene.pt"))
+
+    tasks_path = tmp_path / "tasks.json"
+    tasks_path.write_text("[]")
+    with_folder = (["diffusion-ddim/one-hot", "diffusion-ddim/one-hot@larger"], [3.0], str(tasks_path), asdict(p), 0)
+    without = (["diffusion-ddim/one-hot"], [3.0], str(tasks_path), asdict(p), 0)
+    before = job_fingerprint(with_folder), job_fingerprint(without)
+    shutil.copy(MODELS / "one-hot-scene.pt", models / "larger" / "one-hot-scene.pt")
+    _code_and_models_digest.cache_clear()  # remembered per process: the files do not change inside a run
+    assert job_fingerprint(with_folder) != before[0] and job_fingerprint(without) == before[1]
+
+
 def test_each_ablation_variant_changes_its_own_part_of_the_planner_only():
     from dataclasses import asdict
 
