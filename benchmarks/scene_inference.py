@@ -23,8 +23,8 @@ of the limit scale), or never (`time_optimal_retry_below = 0`); shortcuts at acc
 segments need only hold the payload within the whole limit (`shortcut_torque_scale = 1`), densified
 to 0.1, 0.25 or 0.4 rad (`shortcut_spacing_rad`; the default 0.25), or none (`shortcut = False`);
 shortcuts without their corners cut (`corner_rounds = 0`; by default 2 passes); the same pipeline
-around random weights. With `--slower-than S`, a first pass plans every task with the default
-planner and keeps the tasks on which it took over S seconds (and whose endpoints hold the payload):
+around random weights, as it is and without guidance, avoidance and escape moves. With
+`--slower-than S`, a first pass plans every task with the default planner and keeps the tasks on which it took over S seconds (and whose endpoints hold the payload):
 the tasks where the avoidance runs, on which the variants are then compared; every variant plans a
 task before the next task (side by side, so that the machine's drift in speed falls on all of them
 alike), after one untimed warm-up plan each (0.5 s at most), each with the validator's memos emptied
@@ -81,6 +81,8 @@ VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineCon
     "time-optimal-no-retry": {"time_optimal_retry_below": 0.0},
     "no-repair-fallback": {"repair_fallback_scale": 0.9},
     "random-weights": {"random_weights": 0},
+    "random-weights-no-guidance-no-avoidance-no-escape": {"random_weights": 0, "guidance_beta": 0.0, "avoid_steps": 0,
+                                                         "escape_m": 0.0},
 }
 
 
@@ -215,7 +217,7 @@ def main(argv=None) -> int:
               "checkpoint": checkpoint, "also": {suffix[1:]: path for suffix, path in networks.items() if suffix},
               "task_seed": args.seed, "families": args.families, "per_family": args.per_family,
               "payloads_kg": args.payloads, "budget_s": args.budget, "variants": {}}
-    print(f"{'variant':32s} {'all':>12s} " + " ".join(f"{f:>10s}" for f in args.families)
+    print(f"{'variant':50s} {'all':>12s} " + " ".join(f"{f:>10s}" for f in args.families)
           + " " + " ".join(f"{p:>8g}kg" for p in args.payloads) + "   median ms")
     if args.slower_than is not None:
         seed_process(1)
@@ -253,7 +255,7 @@ def main(argv=None) -> int:
         report["variants"][name] = entry
         a = entry["all"]
         rate = lambda part: "-" if part["success_rate"] is None else f"{part['success_rate']:.2f}"
-        print(f"{name:32s} {a['success']:4d}/{a['tasks']:<4d}   "
+        print(f"{name:50s} {a['success']:4d}/{a['tasks']:<4d}   "
               + " ".join(f"{rate(entry['family'][f]):>10s}" for f in args.families) + " "
               + " ".join(f"{rate(entry['payload'][f'{p:g}']):>10s}" for p in args.payloads)
               + f"   {a['plan_time_median_ms'] if a['plan_time_median_ms'] is not None else float('nan'):.1f}", flush=True)
