@@ -202,6 +202,25 @@ evaluate_mbm:
   seed: 2025
   record_tasks: 3
 
+# The same tasks, the default scene models beside those trained on three times the scene data
+# (@mix-15k: models/mix-15k, stages train_scene_15k*), random weights and toppra-torque, side by side:
+# how the learned prior scales with data.
+#   supernominal evaluate --section evaluate_mbm_15k
+evaluate_mbm_15k:
+  tasks: ../shared/benchmarks/mbm/mbm-dev-small.json
+  out: data/mbm/small-15k
+  report: reports/mbm-15k
+  metrics: reports/mbm-15k/metrics.json
+  models: models
+  methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@mix-15k, diffusion-ddim/one-hot@random, toppra-torque]
+  reference: diffusion-ddim/one-hot
+  budget_s: 2.0
+  candidates: 8
+  workers: 2
+  chunk_tasks: 20
+  seed: 2025
+  record_tasks: 0
+
 # The paper profile of the same: 682 tasks (bookshelf_small, box, cage, table_pick at 3 / 5 / 7 kg).
 #   supernominal evaluate --section evaluate_mbm_full
 evaluate_mbm_full:

@@ -211,6 +211,100 @@ stages:
       - reports/train/scene-one-hot-x0.csv:
           cache: false
 
+  # how the scene model scales with data: the same mix, three times the tasks (its first 5,000 are
+  # data/mix's, shard for shard), the same networks and sections; compared on held-out procedural scenes
+  scene_mix_15k_data:
+    wdir: ..
+    cmd: supernominal datagen --params profiles/scene-mix.yaml --n 15000 --out data/mix-15k --report reports/data/mix-15k
+    deps:
+      - profiles/scene-mix.yaml
+      - pipeline/cli.py
+      - pipeline/params.py
+      - pipeline/plan.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core/clearance.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/execution.py
+      - pipeline/core/ik.py
+      - pipeline/core/retime.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/spheres.py
+      - pipeline/core/tasks.py
+      - pipeline/core/validity.py
+      - pipeline/data/dataset.py
+      - pipeline/data/executor.py
+      - pipeline/data/generate.py
+      - pipeline/data/scenes.py
+      - pipeline/data/stages.py
+    outs:
+      - data/mix-15k
+    metrics:
+      - reports/data/mix-15k/datagen.json:
+          cache: false
+
+  train_scene_15k:
+    wdir: ..
+    cmd: >-
+      supernominal train --encoding one-hot --data data/mix-15k --params params.yaml --section train_scene
+      --out models/mix-15k/one-hot-scene.pt --loss-csv reports/train/scene-one-hot-15k.csv
+    deps:
+      - data/mix-15k
+      - pipeline/params.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/train.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/ik.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/tasks.py
+      - pipeline/data/scenes.py
+      - pipeline/diffusion/checkpoint.py
+      - pipeline/diffusion/conditioning.py
+      - pipeline/diffusion/data.py
+      - pipeline/diffusion/encodings.py
+      - pipeline/diffusion/model.py
+    params:
+      - train_scene
+    outs:
+      - models/mix-15k/one-hot-scene.pt:
+          cache: false
+      - reports/train/scene-one-hot-15k.csv:
+          cache: false
+
+  train_scene_15k_x0:
+    wdir: ..
+    cmd: >-
+      supernominal train --encoding one-hot --data data/mix-15k --params params.yaml --section train_scene_x0
+      --out models/mix-15k/one-hot-scene-x0.pt --loss-csv reports/train/scene-one-hot-15k-x0.csv
+    deps:
+      - data/mix-15k
+      - pipeline/params.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/train.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/ik.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/tasks.py
+      - pipeline/data/scenes.py
+      - pipeline/diffusion/checkpoint.py
+      - pipeline/diffusion/conditioning.py
+      - pipeline/diffusion/data.py
+      - pipeline/diffusion/encodings.py
+      - pipeline/diffusion/model.py
+    params:
+      - train_scene_x0
+    outs:
+      - models/mix-15k/one-hot-scene-x0.pt:
+          cache: false
+      - reports/train/scene-one-hot-15k-x0.csv:
+          cache: false
+
   # the scene mix timed time-optimally at each row's label, and the scene model trained on it (the same
   # sections as train_scene / train_scene_x0): a network whose own timing is near the fastest
   retime_mix:
@@ -426,6 +520,45 @@ stages:
       - reports/mbm/success.png:
           cache: false
 
+  # the same tasks: the scene models of data/mix and of data/mix-15k, random weights and toppra-torque
+  evaluate_mbm_15k:
+    wdir: ..
+    cmd: supernominal evaluate --params params.yaml --section evaluate_mbm_15k
+    deps:
+      - ../shared/benchmarks/mbm/mbm-dev-small.json
+      - models/one-hot-scene.pt
+      - models/one-hot-scene-x0.pt
+      - models/mix-15k/one-hot-scene.pt
+      - models/mix-15k/one-hot-scene-x0.pt
+      - pipeline/evaluate.py
+      - pipeline/mbm.py
+      - pipeline/metrics.py
+      - pipeline/params.py
+      - pipeline/plan.py
+      - pipeline/record.py
+      - pipeline/report.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/data/executor.py
+      - pipeline/data/scenes.py
+    params:
+      - evaluate_mbm_15k
+    outs:
+      - data/mbm/small-15k
+      - reports/mbm-15k/REPORT.md:
+          cache: false
+    metrics:
+      - reports/mbm-15k/metrics.json:
+          cache: false
+    plots:
+      - reports/mbm-15k/success.png:
+          cache: false
+
   tracking:
     wdir: ..
     cmd: >-
@@ -493,4 +626,36 @@ stages:
       - pipeline/data/scenes.py
     metrics:
       - reports/latency/payloads.json:
+          cache: false
+
+  # the scene models trained on data/mix and on data/mix-15k, and random weights, side by side on 300
+  # held-out procedural scene tasks (shelf, cage, bin, clutter, under at 3 / 5 / 7 kg), with the whole
+  # inference and with the network's samples alone (no guidance, avoidance or escape moves)
+  scene_data_scaling:
+    wdir: ..
+    cmd: >-
+      python benchmarks/scene_inference.py --per-family 20 --checkpoint models/one-hot-scene.pt
+      --also 15k=models/mix-15k/one-hot-scene.pt
+      --variants default no-guidance-no-avoidance-no-escape random-weights random-weights-no-guidance-no-avoidance-no-escape
+      --out reports/scene_data_scaling.json
+    deps:
+      - models/one-hot-scene.pt
+      - models/one-hot-scene-x0.pt
+      - models/mix-15k/one-hot-scene.pt
+      - models/mix-15k/one-hot-scene-x0.pt
+      - benchmarks/scene_inference.py
+      - benchmarks/_report.py
+      - pipeline/metrics.py
+      - pipeline/plan.py
+      - pipeline/record.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/data/scenes.py
+    metrics:
+      - reports/scene_data_scaling.json:
           cache: false
