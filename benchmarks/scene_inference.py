@@ -24,11 +24,12 @@ segments need only hold the payload within the whole limit (`shortcut_torque_sca
 to 0.1, 0.25 or 0.4 rad (`shortcut_spacing_rad`; the default 0.25), or none (`shortcut = False`);
 shortcuts without their corners cut (`corner_rounds = 0`; by default 2 passes); the same pipeline
 around random weights, as it is and without guidance, avoidance and escape moves. With
-`--slower-than S`, a first pass plans every task with the default planner and keeps the tasks on which it took over S seconds (and whose endpoints hold the payload):
-the tasks where the avoidance runs, on which the variants are then compared; every variant plans a
-task before the next task (side by side, so that the machine's drift in speed falls on all of them
-alike), after one untimed warm-up plan each (0.5 s at most), each with the validator's memos emptied
-first, as if it planned alone (`pipeline.planners.plan_side_by_side`). The network is `--checkpoint` (default:
+`--slower-than S`, a first pass plans every task with the default planner and keeps the tasks on
+which it took over S seconds (and whose endpoints hold the payload): the tasks where the avoidance
+runs, on which the variants are then compared; every variant plans a task before the next task (side
+by side, so that the machine's drift in speed falls on all of them alike), after one untimed warm-up
+plan each (0.5 s at most), each with the validator's memos emptied first, as if it planned alone
+(`pipeline.planners.plan_side_by_side`). The network is `--checkpoint` (default:
 `sampling.default_checkpoint`, the scene model when there is one); `--also NAME=PATH` (repeatable)
 plans the same variants with another network too, side by side with the first, reported as
 `<variant>@NAME` (to compare networks trained on other data; `random-weights` is planned once, with
@@ -187,14 +188,14 @@ def main(argv=None) -> int:
             ap.error(f"--families: unknown family {family!r}; one of {list(ALLOWED_FAMILIES)}")
     if args.per_family < 1 or args.budget <= 0:
         ap.error("--per-family must be >= 1 and --budget > 0")
-    networks = {}  # suffix of the variant names -> checkpoint, besides the first network
+    also = {}  # '@NAME' (the suffix of its variants' names) -> checkpoint of each --also network
     for item in args.also:
         name, _, path = item.partition("=")
-        if not name or not path or "@" in name or f"@{name}" in networks:
+        if not name or not path or "@" in name or f"@{name}" in also:
             ap.error(f"--also: expected a new NAME=PATH (NAME without '@'), got {item!r}")
         if not Path(path).is_file():
             ap.error(f"--also: no checkpoint at {path}")
-        networks[f"@{name}"] = path
+        also[f"@{name}"] = path
 
     from pipeline.core.tasks import write_atomic
     from pipeline.core.validity import Validator
@@ -209,12 +210,12 @@ def main(argv=None) -> int:
     print(f"{len(base)} tasks sampled in {time.perf_counter() - t0:.1f} s; network {checkpoint}", file=sys.stderr)
     tasks = [t.with_payload(p) for p in args.payloads for t in base]
     validator = Validator()
-    networks = {"": checkpoint, **networks}
+    networks = {"": checkpoint, **also}  # the first network's variants keep their plain names
     # random weights replace every trained weight: planned once, whatever the networks compared
     names = [f"{variant}{suffix}" for suffix in networks for variant in args.variants
              if not suffix or "random_weights" not in VARIANTS[variant]]
     report = {**provenance("scene_inference.py", argv),
-              "checkpoint": checkpoint, "also": {suffix[1:]: path for suffix, path in networks.items() if suffix},
+              "checkpoint": checkpoint, "also": {suffix[1:]: path for suffix, path in also.items()},
               "task_seed": args.seed, "families": args.families, "per_family": args.per_family,
               "payloads_kg": args.payloads, "budget_s": args.budget, "variants": {}}
     print(f"{'variant':50s} {'all':>12s} " + " ".join(f"{f:>10s}" for f in args.families)

@@ -236,8 +236,8 @@ def job_fingerprint(job) -> str:
     settings = {k: v for k, v in p_dict.items() if k not in _UNPLANNED_KEYS}
     models = str(p_dict.get("models", "models"))
     specs = job[0] if isinstance(job[0], (list, tuple)) else [job[0]]
-    folders = tuple(sorted({spec.partition("@")[2] for spec in specs
-                            if model_folder(spec.partition("@")[2], models) is not None}))
+    variants = {spec.partition("@")[2] for spec in specs}
+    folders = tuple(sorted(v for v in variants if model_folder(v, models) is not None))
     h = hashlib.sha256(_code_and_models_digest(models, folders).encode())
     h.update(json.dumps([key, settings], sort_keys=True, default=str).encode())
     h.update(Path(tasks_path).read_bytes())
