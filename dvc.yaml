@@ -171,6 +171,7 @@ stages:
       - pipeline/core/ik.py
       - pipeline/core/robot.py
       - pipeline/core/scene.py
+      - pipeline/core/spheres.py
       - pipeline/core/tasks.py
       - pipeline/data/scenes.py
       - pipeline/diffusion/checkpoint.py

@@ -99,6 +99,40 @@ train_scene_x0:
   scene_hidden: 64
   prediction: sample
 
+# The same two networks trained with the collision term (`pipeline/diffusion/collision_loss.py`): the sphere
+# model's squared penetration of each row's boxes along the predicted clean trajectory, times alpha_bar, is
+# added to the denoising loss. On the networks above, the term is 0.012 against a denoising loss of 0.004
+# (x0) and 0.03 against 0.34 (noise): weights 0.3 and 1 (at 10 the noise predictor's validation loss
+# stayed at 0.9, against 0.4 without the term, at step 1,000).
+# Planned as the `@collision` folder variant (models/collision).
+#   supernominal train --encoding one-hot --data data/mix --section train_scene_collision --out models/collision/one-hot-scene.pt
+train_scene_collision:
+  steps: 4000
+  batch_size: 128
+  lr: 0.0005
+  warmup_steps: 150
+  log_every: 100
+  down_dims: [32, 64]
+  blocks: 1
+  scene_encoder: set
+  scene_dim: 32
+  scene_hidden: 64
+  collision_weight: 1.0
+
+train_scene_collision_x0:
+  steps: 4000
+  batch_size: 128
+  lr: 0.0005
+  warmup_steps: 150
+  log_every: 100
+  down_dims: [32, 64]
+  blocks: 1
+  scene_encoder: set
+  scene_dim: 32
+  scene_hidden: 64
+  prediction: sample
+  collision_weight: 0.3
+
 # Default profile of the evaluation (inside `make repro`): a reduced benchmark on the models trained above.
 evaluate:
   out: reports/eval-quick
@@ -213,6 +247,24 @@ evaluate_mbm_15k:
   metrics: reports/mbm-15k/metrics.json
   models: models
   methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@mix-15k, diffusion-ddim/one-hot@random, toppra-torque]
+  reference: diffusion-ddim/one-hot
+  budget_s: 2.0
+  candidates: 8
+  workers: 2
+  chunk_tasks: 20
+  seed: 2025
+  record_tasks: 0
+
+# The same tasks, the default scene models beside those trained with the collision term (@collision:
+# models/collision, stages train_scene_collision*), random weights and toppra-torque, side by side.
+#   supernominal evaluate --section evaluate_mbm_collision
+evaluate_mbm_collision:
+  tasks: ../shared/benchmarks/mbm/mbm-dev-small.json
+  out: data/mbm/small-collision
+  report: reports/mbm-collision
+  metrics: reports/mbm-collision/metrics.json
+  models: models
+  methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@collision, diffusion-ddim/one-hot@random, toppra-torque]
   reference: diffusion-ddim/one-hot
   budget_s: 2.0
   candidates: 8

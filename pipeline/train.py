@@ -8,6 +8,15 @@ Each batch's conditioning comes from `conditioning.build_conditioning`, the plan
 (with `scene_encoder: set`, the set encoder trains with the U-Net). `device` picks CPU or CUDA; the
 random draws (rows, noise, timesteps, payload codes) are made on the CPU either way, and the checkpoint
 is written from CPU tensors.
+
+With `collision_weight > 0` a collision term joins the denoising loss: how deep the sphere model of the
+arm (`pipeline.core.spheres`) goes into each row's own boxes along the clean trajectory the network
+predicts (`predicted_x0`, `box_set_penetration`), weighted by alpha_bar of the row's timestep. The
+denoising loss alone barely rewards reading the scene (a trajectory is mostly decided by its start and
+goal: the set encoder's validation loss is within 1% of a scene-blind network's); the term's gradient
+reaches the set encoder through what the boxes change in the predicted path. The data's own paths are
+free under the exact meshes, so the term is close to 0 on them (the spheres are conservative), and it
+grows where a prediction cuts through a shelf board or a cage wall.
 """
 
 from __future__ import annotations
@@ -22,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pipeline.core.spheres import TorchPanda
 from pipeline.core.tasks import write_atomic
 from pipeline.diffusion.checkpoint import save_checkpoint
 from pipeline.diffusion.conditioning import SCENE_ENCODERS, build_conditioning, network_conditioning
@@ -67,6 +77,12 @@ class TrainConfig:
     scene_hidden: int = 64  # DiffusionConfig.scene_hidden (the per-box MLP's width)
     scene_zero_init: bool = False  # DiffusionConfig.scene_zero_init (the set encoder's output starts at zero)
     max_boxes: int | None = None  # boxes per row in the box sets (the nearest the base); None = all
+    collision_weight: float = 0.0  # weight of the collision term (`box_set_penetration`): the sphere model's
+    # squared penetration of the row's boxes along the predicted clean trajectory, times alpha_bar of the
+    # row's timestep (0 = off: the denoising loss alone, the paper's)
+    collision_rows: int = 32  # the first this many rows of each batch carry the term (the rows are random)
+    collision_stride: int = 4  # every this-many-th state of their predicted trajectories is checked
+    collision_margin_m: float = 0.0  # clearance the term asks of the spheres
     threads: int = 1  # one intra-op thread: oversubscribed OpenMP threads slow training by 10x or more here
     device: str = "cpu"  # "cpu", "cuda" or "auto" (CUDA when torch sees a GPU); the CPU by default, so that a
     # params section trains the same weights on any machine unless it (or `train --device`) asks otherwise
@@ -82,6 +98,10 @@ class TrainConfig:
             raise ValueError(f"train: max_boxes must be non-negative or null, got {self.max_boxes!r}")
         if self.scene_dim < 1 or self.scene_hidden < 1:
             raise ValueError("train: scene_dim and scene_hidden must be positive")
+        if self.collision_weight < 0 or self.collision_rows < 1 or self.collision_stride < 1 \
+                or self.collision_margin_m < 0:
+            raise ValueError("train: collision_weight and collision_margin_m must be >= 0, collision_rows and "
+                             "collision_stride >= 1")
 
     @classmethod
     def from_dict(cls, raw: dict) -> "TrainConfig":
@@ -119,6 +139,69 @@ def batch_conditioning(model: ConditionalUnet1D, data: TrajectoryDataset, rows: 
     code = normalize(training_encoding(model.cfg.encoding, labels, rng)).astype(np.float32)
     return network_conditioning(model, *build_conditioning(model.cfg, data.normalizer, code, data.start[rows],
                                                            data.goal[rows], data.scene_rows[rows]))
+
+
+def predicted_x0(pred: torch.Tensor, x_t: torch.Tensor, alpha_bar: torch.Tensor, prediction: str) -> torch.Tensor:
+    """The clean trajectory that a network's output stands for (normalized, clipped to [-1, 1] as the
+    sampler clips it): the output itself for `prediction = "sample"`, else (x_t - sqrt(1 - a) eps) / sqrt(a)
+    with a = alpha_bar (B,) of each row's timestep."""
+    if prediction == "sample":
+        return pred.clamp(-1.0, 1.0)
+    a = alpha_bar.view(-1, 1, 1)
+    return ((x_t - (1.0 - a).sqrt() * pred) / a.sqrt()).clamp(-1.0, 1.0)
+
+
+def box_set_penetration(panda_t: TorchPanda, q: torch.Tensor, box_set: torch.Tensor, box_mask: torch.Tensor,
+                        margin_m: float = 0.0) -> torch.Tensor:
+    """Sum over states, spheres and boxes of relu(radius + margin - signed distance)^2 per row: q (B, N, 7)
+    in radians, box_set (B, M, 12) and box_mask (B, M) as `conditioning.SceneRows` holds them -> (B,),
+    in m^2. Masked boxes add 0; a row without boxes costs 0."""
+    if box_set.shape[1] == 0:
+        return q.new_zeros(q.shape[0])
+    pts = panda_t.spheres(q)  # (B, N, S, 3)
+    center, half = box_set[..., 0:3], box_set[..., 3:6]
+    a0, a1 = box_set[..., 6:9], box_set[..., 9:12]
+    axes = torch.stack([a0, a1, torch.linalg.cross(a0, a1, dim=-1)], dim=-2)  # (B, M, 3 axes, xyz)
+    rel = pts.unsqueeze(-2) - center[:, None, None]  # (B, N, S, M, 3)
+    local = torch.einsum("bnsmk,bmik->bnsmi", rel, axes)
+    d = local.abs() - half[:, None, None]
+    outside = (torch.clamp(d, min=0.0).square().sum(-1) + 1e-12).sqrt()
+    inside = torch.clamp(d.amax(dim=-1), max=0.0)
+    reach = panda_t.sphere_radius.to(q.dtype)[None, None, :, None] + margin_m
+    pen = torch.relu(reach - outside - inside) * box_mask[:, None, None, :].to(q.dtype)
+    return pen.square().sum(dim=(1, 2, 3))
+
+
+def _config_record(cfg: TrainConfig) -> dict:
+    """The training settings a checkpoint records; the collision term's only when it is on, so that a
+    network trained without it records what it did before the term existed."""
+    record = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
+    if cfg.collision_weight == 0:
+        record = {k: v for k, v in record.items() if not k.startswith("collision_")}
+    return record
+
+
+def _collision_term(cfg: TrainConfig, model_cfg: DiffusionConfig, data: TrajectoryDataset, scheduler,
+                    device: torch.device):
+    """The batch's collision term as a function of (pred, x_t, timesteps, rows): `box_set_penetration`'s
+    penetration of the first `collision_rows` rows' predicted clean trajectories (every
+    `collision_stride`-th state, positions unnormalized to radians) into their own scenes' boxes, each
+    row's weighted by alpha_bar of its timestep, averaged over the rows."""
+    panda_t = TorchPanda(torch.float32)  # on the CPU: the few rows' term is small; autograd crosses devices
+    alpha_bar = scheduler.alphas_cumprod.to(dtype=torch.float32)
+    lo = torch.tensor(data.normalizer.lo[:7], dtype=torch.float32)
+    span = torch.tensor(data.normalizer.hi[:7] - data.normalizer.lo[:7], dtype=torch.float32)
+    k = cfg.collision_rows
+
+    def term(pred: torch.Tensor, x_t: torch.Tensor, timesteps: torch.Tensor, rows: np.ndarray) -> torch.Tensor:
+        a = alpha_bar[timesteps[:k].cpu()]
+        x0 = predicted_x0(pred[:k].cpu(), x_t[:k].cpu(), a, model_cfg.prediction)
+        q = (x0[:, ::cfg.collision_stride, :7] + 1.0) * 0.5 * span + lo
+        boxes = torch.from_numpy(data.scene_rows.box_set[rows[:k]])
+        mask = torch.from_numpy(data.scene_rows.box_mask[rows[:k]])
+        return (a * box_set_penetration(panda_t, q, boxes, mask, cfg.collision_margin_m)).mean().to(device)
+
+    return term
 
 
 def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_csv: Path | None = None,
@@ -173,6 +256,8 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
         model.train()
         return loss
 
+    collision = _collision_term(cfg, model_cfg, full, scheduler, device) if cfg.collision_weight > 0 else None
+    window_collision: list[float] = []
     log, t0 = [], time.perf_counter()
     gen = torch.Generator().manual_seed(cfg.seed)
     bar = tqdm(range(1, cfg.steps + 1), desc=f"train {encoding}", unit="step", disable=not progress)
@@ -183,8 +268,13 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
         cond = batch_conditioning(model, full, rows, label_all[rows], rng)
         noise = torch.randn(x0.shape, generator=gen).to(device)
         timesteps = torch.randint(0, model_cfg.num_train_timesteps, (cfg.batch_size,), generator=gen).to(device)
-        pred = model(scheduler.add_noise(x0, noise, timesteps), timesteps, cond)
+        x_t = scheduler.add_noise(x0, noise, timesteps)
+        pred = model(x_t, timesteps, cond)
         loss = torch.nn.functional.mse_loss(pred, noise if target_noise else x0)
+        if collision is not None:
+            term = collision(pred, x_t, timesteps, rows)
+            loss = loss + cfg.collision_weight * term
+            window_collision.append(term.item())
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -196,6 +286,9 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
             running, window = float(np.mean(window)), []
             log.append({"step": step, "loss": round(running, 6), "val_loss": round(val_loss(), 6),
                         "lr": opt.param_groups[0]["lr"], "seconds": round(time.perf_counter() - t0, 1)})
+            if collision is not None:  # the term's mean over the window, before its weight
+                log[-1]["collision"] = round(float(np.mean(window_collision)), 6)
+                window_collision = []
             bar.set_postfix(loss=f"{running:.4f}", val=f"{log[-1]['val_loss']:.4f}")
     bar.close()
     wall = time.perf_counter() - t0
@@ -205,8 +298,7 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
     record = {"encoding": encoding, "dataset": str(dataset_dir), "train_rows": len(train_idx), "val_rows": len(val_idx),
               "steps": cfg.steps, "batch_size": cfg.batch_size, "epochs": round(cfg.steps * cfg.batch_size / len(train_idx), 2),
               "wall_s": round(wall, 1), "device": device.type, "params": count_parameters(model), "final_loss": log[-1]["loss"],
-              "final_val_loss_ema": round(final_val, 6), "train_config": {k: (list(v) if isinstance(v, tuple) else v)
-                                                                           for k, v in asdict(cfg).items()}}
+              "final_val_loss_ema": round(final_val, 6), "train_config": _config_record(cfg)}
     save_checkpoint(out, model, model_cfg, full.normalizer, record)
     if loss_csv is not None:
         buf = io.StringIO()

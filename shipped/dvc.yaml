@@ -104,6 +104,7 @@ stages:
         - pipeline/core/ik.py
         - pipeline/core/robot.py
         - pipeline/core/scene.py
+        - pipeline/core/spheres.py
         - pipeline/core/tasks.py
         - pipeline/data/scenes.py
         - pipeline/diffusion/checkpoint.py
@@ -136,6 +137,7 @@ stages:
         - pipeline/core/ik.py
         - pipeline/core/robot.py
         - pipeline/core/scene.py
+        - pipeline/core/spheres.py
         - pipeline/core/tasks.py
         - pipeline/data/scenes.py
         - pipeline/diffusion/checkpoint.py
@@ -166,6 +168,7 @@ stages:
       - pipeline/core/ik.py
       - pipeline/core/robot.py
       - pipeline/core/scene.py
+      - pipeline/core/spheres.py
       - pipeline/core/tasks.py
       - pipeline/data/scenes.py
       - pipeline/diffusion/checkpoint.py
@@ -196,6 +199,7 @@ stages:
       - pipeline/core/ik.py
       - pipeline/core/robot.py
       - pipeline/core/scene.py
+      - pipeline/core/spheres.py
       - pipeline/core/tasks.py
       - pipeline/data/scenes.py
       - pipeline/diffusion/checkpoint.py
@@ -260,6 +264,7 @@ stages:
       - pipeline/core/ik.py
       - pipeline/core/robot.py
       - pipeline/core/scene.py
+      - pipeline/core/spheres.py
       - pipeline/core/tasks.py
       - pipeline/data/scenes.py
       - pipeline/diffusion/checkpoint.py
@@ -290,6 +295,7 @@ stages:
       - pipeline/core/ik.py
       - pipeline/core/robot.py
       - pipeline/core/scene.py
+      - pipeline/core/spheres.py
       - pipeline/core/tasks.py
       - pipeline/data/scenes.py
       - pipeline/diffusion/checkpoint.py
@@ -303,6 +309,69 @@ stages:
       - models/mix-15k/one-hot-scene-x0.pt:
           cache: false
       - reports/train/scene-one-hot-15k-x0.csv:
+          cache: false
+
+  # the same scene networks trained with the collision term (pipeline/diffusion/collision_loss.py)
+  train_scene_collision:
+    wdir: ..
+    cmd: >-
+      supernominal train --encoding one-hot --data data/mix --params params.yaml --section train_scene_collision
+      --out models/collision/one-hot-scene.pt --loss-csv reports/train/scene-one-hot-collision.csv
+    deps:
+      - data/mix
+      - pipeline/params.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/train.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/ik.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/spheres.py
+      - pipeline/core/tasks.py
+      - pipeline/data/scenes.py
+      - pipeline/diffusion/checkpoint.py
+      - pipeline/diffusion/conditioning.py
+      - pipeline/diffusion/data.py
+      - pipeline/diffusion/encodings.py
+      - pipeline/diffusion/model.py
+    params:
+      - train_scene_collision
+    outs:
+      - models/collision/one-hot-scene.pt:
+          cache: false
+      - reports/train/scene-one-hot-collision.csv:
+          cache: false
+
+  train_scene_collision_x0:
+    wdir: ..
+    cmd: >-
+      supernominal train --encoding one-hot --data data/mix --params params.yaml --section train_scene_collision_x0
+      --out models/collision/one-hot-scene-x0.pt --loss-csv reports/train/scene-one-hot-collision-x0.csv
+    deps:
+      - data/mix
+      - pipeline/params.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/train.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/ik.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/spheres.py
+      - pipeline/core/tasks.py
+      - pipeline/data/scenes.py
+      - pipeline/diffusion/checkpoint.py
+      - pipeline/diffusion/conditioning.py
+      - pipeline/diffusion/data.py
+      - pipeline/diffusion/encodings.py
+      - pipeline/diffusion/model.py
+    params:
+      - train_scene_collision_x0
+    outs:
+      - models/collision/one-hot-scene-x0.pt:
+          cache: false
+      - reports/train/scene-one-hot-collision-x0.csv:
           cache: false
 
   # the scene mix timed time-optimally at each row's label, and the scene model trained on it (the same
@@ -344,6 +413,7 @@ stages:
       - pipeline/core/ik.py
       - pipeline/core/robot.py
       - pipeline/core/scene.py
+      - pipeline/core/spheres.py
       - pipeline/core/tasks.py
       - pipeline/data/scenes.py
       - pipeline/diffusion/checkpoint.py
@@ -374,6 +444,7 @@ stages:
       - pipeline/core/ik.py
       - pipeline/core/robot.py
       - pipeline/core/scene.py
+      - pipeline/core/spheres.py
       - pipeline/core/tasks.py
       - pipeline/data/scenes.py
       - pipeline/diffusion/checkpoint.py
@@ -559,6 +630,44 @@ stages:
       - reports/mbm-15k/success.png:
           cache: false
 
+  evaluate_mbm_collision:
+    wdir: ..
+    cmd: supernominal evaluate --params params.yaml --section evaluate_mbm_collision
+    deps:
+      - ../shared/benchmarks/mbm/mbm-dev-small.json
+      - models/one-hot-scene.pt
+      - models/one-hot-scene-x0.pt
+      - models/collision/one-hot-scene.pt
+      - models/collision/one-hot-scene-x0.pt
+      - pipeline/evaluate.py
+      - pipeline/mbm.py
+      - pipeline/metrics.py
+      - pipeline/params.py
+      - pipeline/plan.py
+      - pipeline/record.py
+      - pipeline/report.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/data/executor.py
+      - pipeline/data/scenes.py
+    params:
+      - evaluate_mbm_collision
+    outs:
+      - data/mbm/small-collision
+      - reports/mbm-collision/REPORT.md:
+          cache: false
+    metrics:
+      - reports/mbm-collision/metrics.json:
+          cache: false
+    plots:
+      - reports/mbm-collision/success.png:
+          cache: false
+
   tracking:
     wdir: ..
     cmd: >-
@@ -658,4 +767,34 @@ stages:
       - pipeline/data/scenes.py
     metrics:
       - reports/scene_data_scaling.json:
+          cache: false
+
+  # the networks trained with the collision term against the default ones, on held-out procedural scenes
+  scene_collision_term:
+    wdir: ..
+    cmd: >-
+      python benchmarks/scene_inference.py --per-family 20 --checkpoint models/one-hot-scene.pt
+      --also collision=models/collision/one-hot-scene.pt
+      --variants default no-guidance-no-avoidance-no-escape random-weights random-weights-no-guidance-no-avoidance-no-escape
+      --out reports/scene_collision_term.json
+    deps:
+      - models/one-hot-scene.pt
+      - models/one-hot-scene-x0.pt
+      - models/collision/one-hot-scene.pt
+      - models/collision/one-hot-scene-x0.pt
+      - benchmarks/scene_inference.py
+      - benchmarks/_report.py
+      - pipeline/metrics.py
+      - pipeline/plan.py
+      - pipeline/record.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/data/scenes.py
+    metrics:
+      - reports/scene_collision_term.json:
           cache: false
