@@ -798,3 +798,34 @@ stages:
     metrics:
       - reports/scene_collision_term.json:
           cache: false
+
+  # the networks' samples alone, with a budget no plan reaches: every plan runs its 8 batches or stops
+  # at a valid one, whatever the speed of the machine
+  scene_collision_term_samples:
+    wdir: ..
+    cmd: >-
+      python benchmarks/scene_inference.py --per-family 20 --budget 30 --checkpoint models/one-hot-scene.pt
+      --also collision=models/collision/one-hot-scene.pt
+      --variants no-guidance-no-avoidance-no-escape random-weights-no-guidance-no-avoidance-no-escape
+      --out reports/scene_collision_term_samples.json
+    deps:
+      - models/one-hot-scene.pt
+      - models/one-hot-scene-x0.pt
+      - models/collision/one-hot-scene.pt
+      - models/collision/one-hot-scene-x0.pt
+      - benchmarks/scene_inference.py
+      - benchmarks/_report.py
+      - pipeline/metrics.py
+      - pipeline/plan.py
+      - pipeline/record.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/data/scenes.py
+    metrics:
+      - reports/scene_collision_term_samples.json:
+          cache: false
