@@ -99,11 +99,12 @@ train_scene_x0:
   scene_hidden: 64
   prediction: sample
 
-# The same two networks trained with the collision term (`pipeline/diffusion/collision_loss.py`): the sphere
-# model's squared penetration of each row's boxes along the predicted clean trajectory, times alpha_bar, is
-# added to the denoising loss. On the networks above, the term is 0.012 against a denoising loss of 0.004
-# (x0) and 0.03 against 0.34 (noise): weights 0.3 and 1 (at 10 the noise predictor's validation loss
-# stayed at 0.9, against 0.4 without the term, at step 1,000).
+# The same two networks trained with the collision term (`train.box_set_penetration`): the sphere model's
+# squared penetration of each row's boxes along the predicted clean trajectory, times alpha_bar, is added
+# to the denoising loss. On the networks above, from validation rows noised to t = 30
+# (reports/predicted_collisions.json), alpha_bar x the term is 0.011 against a denoising loss of 0.0034
+# (x0) and 0.043 against 0.34 (noise): weights 0.3 (the two about equal) and 1 (at 10 the noise
+# predictor's validation loss stayed at 0.9, against 0.4 without the term, at step 1,000).
 # Planned as the `@collision` folder variant (models/collision).
 #   supernominal train --encoding one-hot --data data/mix --section train_scene_collision --out models/collision/one-hot-scene.pt
 train_scene_collision:

@@ -311,7 +311,7 @@ stages:
       - reports/train/scene-one-hot-15k-x0.csv:
           cache: false
 
-  # the same scene networks trained with the collision term (pipeline/diffusion/collision_loss.py)
+  # the same scene networks trained with the collision term (TrainConfig.collision_weight)
   train_scene_collision:
     wdir: ..
     cmd: >-
@@ -828,4 +828,36 @@ stages:
       - pipeline/data/scenes.py
     metrics:
       - reports/scene_collision_term_samples.json:
+          cache: false
+
+  # how far the scene networks' predicted clean trajectories reach into their boxes (the collision term)
+  predicted_collisions:
+    wdir: ..
+    cmd: python benchmarks/predicted_collisions.py --data data/mix --out reports/predicted_collisions.json
+    deps:
+      - data/mix
+      - models/one-hot-scene.pt
+      - models/one-hot-scene-x0.pt
+      - models/collision/one-hot-scene.pt
+      - models/collision/one-hot-scene-x0.pt
+      - benchmarks/predicted_collisions.py
+      - benchmarks/_report.py
+      - pipeline/params.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/train.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/ik.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/spheres.py
+      - pipeline/core/tasks.py
+      - pipeline/data/scenes.py
+      - pipeline/diffusion/checkpoint.py
+      - pipeline/diffusion/conditioning.py
+      - pipeline/diffusion/data.py
+      - pipeline/diffusion/encodings.py
+      - pipeline/diffusion/model.py
+    metrics:
+      - reports/predicted_collisions.json:
           cache: false

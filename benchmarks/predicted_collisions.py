@@ -1,0 +1,118 @@
+"""How far the clean trajectories that scene networks predict reach into their scenes' boxes: the
+training collision term (`pipeline.train.box_set_penetration`, the arm's sphere model against each
+row's own boxes) of the networks' x0, predicted from the dataset's validation rows noised to a few
+timesteps, beside the data's own paths.
+
+    python benchmarks/predicted_collisions.py [--data data/mix]
+        [--checkpoints models/one-hot-scene-x0.pt models/collision/one-hot-scene-x0.pt ...]
+        [--timesteps 5 30 60 90] [--stride 4] [--seed 0] [--out reports/predicted_collisions.json]
+
+The rows are the validation rows that `supernominal train` holds out with seed 0 and the default
+fraction (none of the networks trained on them); each network sees them normalized by its own
+normalizer, with payload codes drawn for their labels as in training and one noise draw (`--seed`) per
+timestep. Per network and timestep: the denoising loss, the mean term, the mean term times alpha_bar
+(what training adds) and the share of rows whose predicted trajectory touches a box (term > 1e-6 m^2).
+Writes the report, with the command, git commit and date, atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from _report import provenance  # benchmarks/_report.py, beside this script
+
+TOUCH_M2 = 1e-6
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", default="data/mix")
+    ap.add_argument("--checkpoints", nargs="+", default=["models/one-hot-scene-x0.pt", "models/one-hot-scene.pt",
+                                                          "models/collision/one-hot-scene-x0.pt",
+                                                          "models/collision/one-hot-scene.pt"])
+    ap.add_argument("--timesteps", type=int, nargs="+", default=[5, 30, 60, 90])
+    ap.add_argument("--stride", type=int, default=4)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="reports/predicted_collisions.json")
+    args = ap.parse_args()
+    missing = [p for p in [args.data, *args.checkpoints] if not Path(p).exists()]
+    if missing:
+        print(f"predicted_collisions: not found: {missing} (dvc pull, or the stages that make them)", file=sys.stderr)
+        return 2
+    import torch
+    from diffusers import DDPMScheduler
+
+    from pipeline.core.spheres import TorchPanda
+    from pipeline.core.tasks import write_atomic
+    from pipeline.diffusion.checkpoint import load_checkpoint
+    from pipeline.diffusion.conditioning import build_conditioning, network_conditioning
+    from pipeline.diffusion.data import load_arrays, to_channels
+    from pipeline.diffusion.encodings import normalize, training_encoding
+    from pipeline.train import TrainConfig, box_set_penetration, predicted_x0, split_rows
+
+    torch.set_num_threads(1)
+    arrays = load_arrays(args.data)
+    defaults = TrainConfig()
+    rows, _ = split_rows(np.random.default_rng(defaults.seed), len(arrays["t"]), defaults.val_fraction)
+    rows = np.sort(rows)
+    scene = arrays["scene_rows"][rows]
+    boxes, mask = torch.from_numpy(scene.box_set), torch.from_numpy(scene.box_mask)
+    channels = to_channels(arrays["t"][rows], arrays["q"][rows], arrays["qd"][rows], arrays["qdd"][rows])
+    panda = TorchPanda(torch.float32)
+
+    def term(x: torch.Tensor, norm) -> torch.Tensor:
+        lo = torch.tensor(norm.lo[:7], dtype=torch.float32)
+        span = torch.tensor(norm.hi[:7] - norm.lo[:7], dtype=torch.float32)
+        q = (x[:, ::args.stride, :7] + 1.0) * 0.5 * span + lo
+        return box_set_penetration(panda, q, boxes, mask)
+
+    report = {**provenance("predicted_collisions.py"), "data": args.data, "rows": len(rows), "stride": args.stride, "touch_m2": TOUCH_M2,
+              "networks": {}}
+    data_term = None
+    for path in args.checkpoints:
+        model, mcfg, norm, _ = load_checkpoint(path)
+        model.eval()
+        x0 = torch.from_numpy(norm.normalize(channels).astype(np.float32))
+        if data_term is None:
+            data_term = term(x0, norm)
+            report["data_paths"] = {"term_mean_m2": round(float(data_term.mean()), 7),
+                                    "touching": round(float((data_term > TOUCH_M2).float().mean()), 3)}
+        scheduler = DDPMScheduler(num_train_timesteps=mcfg.num_train_timesteps, beta_schedule=mcfg.beta_schedule,
+                                  prediction_type=mcfg.prediction, clip_sample=True)
+        rng = np.random.default_rng(args.seed)
+        code = normalize(training_encoding(mcfg.encoding, arrays["label"][rows], rng)).astype(np.float32)
+        with torch.no_grad():
+            cond = network_conditioning(model, *build_conditioning(mcfg, norm, code, arrays["start"][rows],
+                                                                   arrays["goal"][rows], scene))
+        per_t = {}
+        for t in args.timesteps:
+            ts = torch.full((len(rows),), t)
+            noise = torch.randn(x0.shape, generator=torch.Generator().manual_seed(args.seed + t))
+            x_t = scheduler.add_noise(x0, noise, ts)
+            with torch.no_grad():
+                pred = model(x_t, ts, cond)
+            a = scheduler.alphas_cumprod[ts].float()
+            cost = term(predicted_x0(pred, x_t, a, mcfg.prediction), norm)
+            target = noise if mcfg.prediction == "epsilon" else x0
+            per_t[str(t)] = {"alpha_bar": round(float(a[0]), 4),
+                             "denoising_loss": round(float(((pred - target) ** 2).mean()), 6),
+                             "term_mean_m2": round(float(cost.mean()), 6),
+                             "weighted_term_mean_m2": round(float((a * cost).mean()), 6),
+                             "touching": round(float((cost > TOUCH_M2).float().mean()), 3)}
+            print(f"{path:42s} t={t:3d} loss {per_t[str(t)]['denoising_loss']:.4f} "
+                  f"term {per_t[str(t)]['term_mean_m2']:.5f} touching {per_t[str(t)]['touching']:.2f}")
+        report["networks"][path] = {"prediction": mcfg.prediction, "timesteps": per_t}
+    print(f"data's own paths: term {report['data_paths']['term_mean_m2']:.7f}, "
+          f"touching {report['data_paths']['touching']:.2f}")
+    write_atomic(Path(args.out), (json.dumps(report, indent=1) + "\n").encode())
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
