@@ -6,12 +6,13 @@ STAMP := $(VENV)/.installed
 
 venv: $(STAMP)
 
-# torch first, from the CPU wheel pinned here, so that the package's `torch>=2.3` is already met
-$(STAMP): pyproject.toml
+# torch first, from the CPU wheel pinned here, so that the package's `torch>=2.3` is already met; every
+# other package at its version in constraints.txt (what the data stages' recorded outputs were made with)
+$(STAMP): pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m pip install --quiet -c constraints.txt -e '.[test]'
 	touch $(STAMP)
 
 repro: $(STAMP)
