@@ -286,7 +286,7 @@ def train(encoding: str, dataset_dir: Path, out: Path, cfg: TrainConfig, loss_cs
             running, window = float(np.mean(window)), []
             log.append({"step": step, "loss": round(running, 6), "val_loss": round(val_loss(), 6),
                         "lr": opt.param_groups[0]["lr"], "seconds": round(time.perf_counter() - t0, 1)})
-            if collision is not None:  # the term's mean over the window, before its weight
+            if collision is not None:  # the term's mean over the window, before its weight (`loss` includes it)
                 log[-1]["collision"] = round(float(np.mean(window_collision)), 6)
                 window_collision = []
             bar.set_postfix(loss=f"{running:.4f}", val=f"{log[-1]['val_loss']:.4f}")

@@ -66,7 +66,7 @@ def test_the_clean_trajectory_of_a_noise_prediction_inverts_the_noising():
     assert torch.equal(predicted_x0(x0 * 2.0, x_t, a, "sample"), (x0 * 2.0).clamp(-1.0, 1.0))
 
 
-def test_training_records_the_term_only_when_it_is_on(tmp_path):
+def test_training_with_the_term_off_is_untouched_by_its_settings(tmp_path):
     from pipeline.data.generate import generate
     from pipeline.data.stages import DataParams
 
@@ -75,13 +75,18 @@ def test_training_records_the_term_only_when_it_is_on(tmp_path):
     common = dict(steps=20, batch_size=8, warmup_steps=2, log_every=10, down_dims=(16, 32), blocks=1,
                   val_fraction=0.3, scene_encoder="set", scene_dim=8, scene_hidden=16, prediction="sample")
     off = train("one-hot", data, tmp_path / "off.pt", TrainConfig(**common), tmp_path / "off.csv", progress=False)
-    on = train("one-hot", data, tmp_path / "on.pt", TrainConfig(**common, collision_weight=1.0, collision_rows=4),
+    off_again = train("one-hot", data, tmp_path / "off2.pt", TrainConfig(**common, collision_rows=2, collision_stride=1),
+                      tmp_path / "off2.csv", progress=False)
+    on = train("one-hot", data, tmp_path / "on.pt", TrainConfig(**common, collision_weight=100.0, collision_rows=4),
                tmp_path / "on.csv", progress=False)
+    weights = {name: torch.load(tmp_path / f"{name}.pt", weights_only=True)["state_dict"] for name in ("off", "off2", "on")}
+    assert all(torch.equal(weights["off"][k], weights["off2"][k]) for k in weights["off"])  # no draw, no change
+    assert not all(torch.equal(weights["off"][k], weights["on"][k]) for k in weights["off"])
+    assert off["train_config"] == off_again["train_config"]
     assert not any(k.startswith("collision") for k in off["train_config"])
-    assert "collision" not in (tmp_path / "off.csv").read_text().splitlines()[0]
-    assert on["train_config"]["collision_weight"] == 1.0 and on["train_config"]["collision_rows"] == 4
+    assert (tmp_path / "off.csv").read_text().splitlines()[0] == "step,loss,val_loss,lr,seconds"
+    assert on["train_config"]["collision_weight"] == 100.0 and on["train_config"]["collision_rows"] == 4
     header, *rows = (tmp_path / "on.csv").read_text().splitlines()
-    column = header.split(",").index("collision")
-    assert all(float(r.split(",")[column]) >= 0.0 for r in rows) and len(rows) == 2
+    assert header.split(",")[-1] == "collision" and len(rows) == 2
     with pytest.raises(ValueError, match="collision"):
         TrainConfig(collision_weight=-1.0)
