@@ -274,6 +274,22 @@ evaluate_mbm_collision:
   seed: 2025
   record_tasks: 0
 
+# The same comparison with another seed: a second draw of the samplers' noise, of OMPL's and of the random weights.
+evaluate_mbm_collision_seed7:
+  tasks: ../shared/benchmarks/mbm/mbm-dev-small.json
+  out: data/mbm/small-collision-seed7
+  report: reports/mbm-collision-seed7
+  metrics: reports/mbm-collision-seed7/metrics.json
+  models: models
+  methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@collision, diffusion-ddim/one-hot@random, toppra-torque]
+  reference: diffusion-ddim/one-hot
+  budget_s: 2.0
+  candidates: 8
+  workers: 2
+  chunk_tasks: 20
+  seed: 7
+  record_tasks: 0
+
 # The paper profile of the same: 682 tasks (bookshelf_small, box, cage, table_pick at 3 / 5 / 7 kg).
 #   supernominal evaluate --section evaluate_mbm_full
 evaluate_mbm_full:

@@ -668,6 +668,44 @@ stages:
       - reports/mbm-collision/success.png:
           cache: false
 
+  evaluate_mbm_collision_seed7:
+    wdir: ..
+    cmd: supernominal evaluate --params params.yaml --section evaluate_mbm_collision_seed7
+    deps:
+      - ../shared/benchmarks/mbm/mbm-dev-small.json
+      - models/one-hot-scene.pt
+      - models/one-hot-scene-x0.pt
+      - models/collision/one-hot-scene.pt
+      - models/collision/one-hot-scene-x0.pt
+      - pipeline/evaluate.py
+      - pipeline/mbm.py
+      - pipeline/metrics.py
+      - pipeline/params.py
+      - pipeline/plan.py
+      - pipeline/record.py
+      - pipeline/report.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/data/executor.py
+      - pipeline/data/scenes.py
+    params:
+      - evaluate_mbm_collision_seed7
+    outs:
+      - data/mbm/small-collision-seed7
+      - reports/mbm-collision-seed7/REPORT.md:
+          cache: false
+    metrics:
+      - reports/mbm-collision-seed7/metrics.json:
+          cache: false
+    plots:
+      - reports/mbm-collision-seed7/success.png:
+          cache: false
+
   tracking:
     wdir: ..
     cmd: >-
