@@ -215,8 +215,9 @@ stages:
       - reports/train/scene-one-hot-x0.csv:
           cache: false
 
-  # how the scene model scales with data: the same mix, three times the tasks (its first 5,000 are
-  # data/mix's, shard for shard), the same networks and sections; compared on held-out procedural scenes
+  # how the scene model scales with data: the same mix, three times the tasks (its first 5,000 tasks'
+  # shards are data/mix's with the same package versions), the same networks and sections; compared on
+  # held-out procedural scenes
   scene_mix_15k_data:
     wdir: ..
     cmd: supernominal datagen --params profiles/scene-mix.yaml --n 15000 --out data/mix-15k --report reports/data/mix-15k
