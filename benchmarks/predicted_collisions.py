@@ -53,7 +53,7 @@ def main() -> int:
     from pipeline.diffusion.conditioning import build_conditioning, network_conditioning
     from pipeline.diffusion.data import load_arrays, to_channels
     from pipeline.diffusion.encodings import normalize, training_encoding
-    from pipeline.train import TrainConfig, box_set_penetration, predicted_x0, split_rows
+    from pipeline.train import TrainConfig, box_set_penetration, predicted_x0, split_rows, trajectory_penetration
 
     torch.set_num_threads(1)
     arrays = load_arrays(args.data)
@@ -64,24 +64,16 @@ def main() -> int:
     boxes, mask = torch.from_numpy(scene.box_set), torch.from_numpy(scene.box_mask)
     channels = to_channels(arrays["t"][rows], arrays["q"][rows], arrays["qd"][rows], arrays["qdd"][rows])
     panda = TorchPanda(torch.float32)
-
-    def term(x: torch.Tensor, norm) -> torch.Tensor:
-        lo = torch.tensor(norm.lo[:7], dtype=torch.float32)
-        span = torch.tensor(norm.hi[:7] - norm.lo[:7], dtype=torch.float32)
-        q = (x[:, ::args.stride, :7] + 1.0) * 0.5 * span + lo
-        return box_set_penetration(panda, q, boxes, mask)
-
-    report = {**provenance("predicted_collisions.py"), "data": args.data, "rows": len(rows), "stride": args.stride, "touch_m2": TOUCH_M2,
-              "networks": {}}
-    data_term = None
+    data_q = torch.from_numpy(np.asarray(arrays["q"][rows][:, ::args.stride], dtype=np.float32))
+    data_term = box_set_penetration(panda, data_q, boxes, mask)
+    report = {**provenance("predicted_collisions.py"), "data": args.data, "rows": len(rows), "stride": args.stride,
+              "touch_m2": TOUCH_M2, "networks": {},
+              "data_paths": {"term_mean_m2": round(float(data_term.mean()), 7),
+                             "touching": round(float((data_term > TOUCH_M2).float().mean()), 3)}}
     for path in args.checkpoints:
         model, mcfg, norm, _ = load_checkpoint(path)
         model.eval()
         x0 = torch.from_numpy(norm.normalize(channels).astype(np.float32))
-        if data_term is None:
-            data_term = term(x0, norm)
-            report["data_paths"] = {"term_mean_m2": round(float(data_term.mean()), 7),
-                                    "touching": round(float((data_term > TOUCH_M2).float().mean()), 3)}
         scheduler = DDPMScheduler(num_train_timesteps=mcfg.num_train_timesteps, beta_schedule=mcfg.beta_schedule,
                                   prediction_type=mcfg.prediction, clip_sample=True)
         rng = np.random.default_rng(args.seed)
@@ -97,7 +89,8 @@ def main() -> int:
             with torch.no_grad():
                 pred = model(x_t, ts, cond)
             a = scheduler.alphas_cumprod[ts].float()
-            cost = term(predicted_x0(pred, x_t, a, mcfg.prediction), norm)
+            cost = trajectory_penetration(panda, predicted_x0(pred, x_t, a, mcfg.prediction), norm, boxes, mask,
+                                          args.stride)
             target = noise if mcfg.prediction == "epsilon" else x0
             per_t[str(t)] = {"alpha_bar": round(float(a[0]), 4),
                              "denoising_loss": round(float(((pred - target) ** 2).mean()), 6),

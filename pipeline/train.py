@@ -172,6 +172,16 @@ def box_set_penetration(panda_t: TorchPanda, q: torch.Tensor, box_set: torch.Ten
     return pen.square().sum(dim=(1, 2, 3))
 
 
+def trajectory_penetration(panda_t: TorchPanda, x: torch.Tensor, normalizer, box_set: torch.Tensor,
+                           box_mask: torch.Tensor, stride: int = 1, margin_m: float = 0.0) -> torch.Tensor:
+    """`box_set_penetration` (B,) of normalized trajectories x (B, N, C) (`data.to_channels` channels
+    under `normalizer`'s map), every `stride`-th state, their positions unnormalized to radians."""
+    lo = torch.tensor(normalizer.lo[:7], dtype=x.dtype)
+    span = torch.tensor(normalizer.hi[:7] - normalizer.lo[:7], dtype=x.dtype)
+    q = (x[:, ::stride, :7] + 1.0) * 0.5 * span + lo
+    return box_set_penetration(panda_t, q, box_set, box_mask, margin_m)
+
+
 def _config_record(cfg: TrainConfig) -> dict:
     """The training settings a checkpoint records; the collision term's only when it is on, so that a
     network trained without it records what it did before the term existed."""
@@ -183,23 +193,22 @@ def _config_record(cfg: TrainConfig) -> dict:
 
 def _collision_term(cfg: TrainConfig, model_cfg: DiffusionConfig, data: TrajectoryDataset, scheduler,
                     device: torch.device):
-    """The batch's collision term as a function of (pred, x_t, timesteps, rows): `box_set_penetration`'s
-    penetration of the first `collision_rows` rows' predicted clean trajectories (every
-    `collision_stride`-th state, positions unnormalized to radians) into their own scenes' boxes, each
-    row's weighted by alpha_bar of its timestep, averaged over the rows."""
+    """The batch's collision term as a function of (pred, x_t, timesteps, rows): the penetration
+    (`trajectory_penetration`, every `collision_stride`-th state) of the first `collision_rows` rows'
+    predicted clean trajectories into their own scenes' boxes, each row's weighted by alpha_bar of its
+    timestep, averaged over the rows."""
     panda_t = TorchPanda(torch.float32)  # on the CPU: the few rows' term is small; autograd crosses devices
     alpha_bar = scheduler.alphas_cumprod.to(dtype=torch.float32)
-    lo = torch.tensor(data.normalizer.lo[:7], dtype=torch.float32)
-    span = torch.tensor(data.normalizer.hi[:7] - data.normalizer.lo[:7], dtype=torch.float32)
     k = cfg.collision_rows
 
     def term(pred: torch.Tensor, x_t: torch.Tensor, timesteps: torch.Tensor, rows: np.ndarray) -> torch.Tensor:
         a = alpha_bar[timesteps[:k].cpu()]
         x0 = predicted_x0(pred[:k].cpu(), x_t[:k].cpu(), a, model_cfg.prediction)
-        q = (x0[:, ::cfg.collision_stride, :7] + 1.0) * 0.5 * span + lo
         boxes = torch.from_numpy(data.scene_rows.box_set[rows[:k]])
         mask = torch.from_numpy(data.scene_rows.box_mask[rows[:k]])
-        return (a * box_set_penetration(panda_t, q, boxes, mask, cfg.collision_margin_m)).mean().to(device)
+        penetration = trajectory_penetration(panda_t, x0, data.normalizer, boxes, mask, cfg.collision_stride,
+                                             cfg.collision_margin_m)
+        return (a * penetration).mean().to(device)
 
     return term
 

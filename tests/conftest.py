@@ -118,3 +118,15 @@ def validator(dynamics):
     from pipeline.core.validity import Validator
 
     return Validator(dynamics)
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    """A dataset folder of 6 tabletop tasks (seed 5, one shard), made by the data stages, for tests
+    that train on real rows; read-only."""
+    from pipeline.data.generate import generate
+    from pipeline.data.stages import DataParams
+
+    root = tmp_path_factory.mktemp("tiny") / "ds"
+    generate(DataParams(seed=5, n_tasks=6, shard_size=6, workers=1), root, progress=False)
+    return root

@@ -66,12 +66,8 @@ def test_the_clean_trajectory_of_a_noise_prediction_inverts_the_noising():
     assert torch.equal(predicted_x0(x0 * 2.0, x_t, a, "sample"), (x0 * 2.0).clamp(-1.0, 1.0))
 
 
-def test_training_with_the_term_off_is_untouched_by_its_settings(tmp_path):
-    from pipeline.data.generate import generate
-    from pipeline.data.stages import DataParams
-
-    data = tmp_path / "ds"
-    generate(DataParams(seed=5, n_tasks=6, shard_size=6, workers=1), data, progress=False)
+def test_training_with_the_term_off_is_untouched_by_its_settings(tiny_dataset, tmp_path):
+    data = tiny_dataset
     common = dict(steps=20, batch_size=8, warmup_steps=2, log_every=10, down_dims=(16, 32), blocks=1,
                   val_fraction=0.3, scene_encoder="set", scene_dim=8, scene_hidden=16, prediction="sample")
     off = train("one-hot", data, tmp_path / "off.pt", TrainConfig(**common), tmp_path / "off.csv", progress=False)

@@ -44,16 +44,6 @@ def _normalizer() -> Normalizer:
     return Normalizer(np.full(22, -3.0), np.full(22, 3.0))
 
 
-@pytest.fixture(scope="module")
-def tiny_dataset(tmp_path_factory):
-    from pipeline.data.generate import generate
-    from pipeline.data.stages import DataParams
-
-    root = tmp_path_factory.mktemp("scene") / "ds"
-    generate(DataParams(seed=5, n_tasks=6, shard_size=6, workers=1), root, progress=False)
-    return root
-
-
 def test_box_features_are_canonical_and_keep_every_box():
     """Equivalent boxes (turned by 180 degrees, axes relabelled with their half extents, an axis flipped)
     give equal rows; different boxes do not; the table is a box like the others."""
