@@ -869,7 +869,8 @@ stages:
       - reports/scene_collision_term_samples.json:
           cache: false
 
-  # how far the scene networks' predicted clean trajectories reach into their boxes (the collision term)
+  # how far the scene networks' predicted clean trajectories reach into their boxes (the collision term),
+  # and how much worse they predict with another row's scene (how much they read the scene)
   predicted_collisions:
     wdir: ..
     cmd: python benchmarks/predicted_collisions.py --data data/mix --out reports/predicted_collisions.json
