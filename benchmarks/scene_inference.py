@@ -11,7 +11,9 @@ seed other than the training data's), each at every payload. Variants (`VARIANTS
 planner; without the denoising's collision guidance (`guidance_beta = 0`, the default), or with it
 at 0.05; without the refiner's collision avoidance (`avoid_steps = 0`); without its escape moves for
 wedged ends (`escape_m = 0`); without avoidance and escape; without all three; more seeds per batch
-(`candidates = 16`); the avoidance with a longer descent (`avoid_steps = 150`); the avoidance
+(`candidates = 16`); the batches sampled by the planner's own network (for a scene model its noise
+predictor, `batch_network = "own"`; by default its x0 sibling), as it is and without guidance,
+avoidance and escape; the avoidance with a longer descent (`avoid_steps = 150`); the avoidance
 evaluating every state, or every fourth, each step (`avoid_state_stride` 1 or 4; the default 2);
 avoidance steps of 0.05 rad (`avoid_step_rad`; default 0.03); exact checks every 5 steps
 (`avoid_check_every`; default 10); batches of 4 candidates (`candidates`; default 8); the
@@ -81,6 +83,9 @@ VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineCon
     "time-optimal-256-on-240": {"time_optimal_samples": 256, "time_optimal_gridpoints": 240},
     "time-optimal-no-retry": {"time_optimal_retry_below": 0.0},
     "no-repair-fallback": {"repair_fallback_scale": 0.9},
+    "own-batches": {"batch_network": "own"},
+    "own-batches-no-guidance-no-avoidance-no-escape": {"batch_network": "own", "guidance_beta": 0.0, "avoid_steps": 0,
+                                                       "escape_m": 0.0},
     "random-weights": {"random_weights": 0},
     "random-weights-no-guidance-no-avoidance-no-escape": {"random_weights": 0, "guidance_beta": 0.0, "avoid_steps": 0,
                                                          "escape_m": 0.0},

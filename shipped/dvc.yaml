@@ -808,6 +808,35 @@ stages:
       - reports/scene_data_scaling.json:
           cache: false
 
+  # which network samples the scene model's batches: its x0 sibling (the default) or its own noise predictor,
+  # on held-out procedural scenes, beside random weights
+  scene_batch_network:
+    wdir: ..
+    cmd: >-
+      python benchmarks/scene_inference.py --per-family 20 --checkpoint models/one-hot-scene.pt
+      --variants default own-batches no-guidance-no-avoidance-no-escape own-batches-no-guidance-no-avoidance-no-escape
+      random-weights random-weights-no-guidance-no-avoidance-no-escape
+      --out reports/scene_batch_network.json
+    deps:
+      - models/one-hot-scene.pt
+      - models/one-hot-scene-x0.pt
+      - benchmarks/scene_inference.py
+      - benchmarks/_report.py
+      - pipeline/metrics.py
+      - pipeline/plan.py
+      - pipeline/record.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/data/scenes.py
+    metrics:
+      - reports/scene_batch_network.json:
+          cache: false
+
   # the networks trained with the collision term against the default ones, on held-out procedural scenes
   scene_collision_term:
     wdir: ..

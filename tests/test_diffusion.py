@@ -528,6 +528,40 @@ def test_set_encoder_checkpoint_plans_with_the_tasks_boxes(overfit, tmp_path):
                  str(tmp_path / "x.parquet")]) == 2 and not (tmp_path / "x.parquet").exists()
 
 
+def test_a_scene_models_batches_sample_with_its_x0_sibling(overfit, tmp_path):
+    """`batch_network="auto"`: a scene model (set encoder) samples its batches with the first tries'
+    network, its x0 sibling, with that network's conditioning and an x0 schedule; "own" keeps the
+    noise predictor; a scene-blind network keeps its own (the paper's configuration); anything else is
+    refused by name."""
+    from pipeline.task_sampler import TABLE
+
+    root, _ = overfit
+    small = dict(steps=5, batch_size=4, warmup_steps=1, log_every=5, down_dims=(16, 32), blocks=1, val_fraction=0.5)
+    for name, prediction in (("s.pt", "epsilon"), ("s-x0.pt", "sample")):
+        train("one-hot", root / "ds", tmp_path / name, TrainConfig(**small, scene_encoder="set", prediction=prediction),
+              progress=False)
+    auto = DiffusionPlanner(tmp_path / "s.pt", "one-hot", SamplerConfig(candidates=2, batches=1))
+    assert auto.batch_model is auto.first_model is not auto.model
+    assert auto.scheduler.config.prediction_type == "sample" and len(auto.scheduler.timesteps) == 5
+    arrays = load_arrays(root / "ds")
+    task = Task("x", arrays["start"][0], arrays["goal"][0], 2.0, [TABLE])
+    _, cond, first_cond = auto._conditioning(task)
+    assert cond is first_cond  # one network: one conditioning
+    auto.prepare()
+    assert auto._net(2) is auto._net(2, first=True)
+    assert auto.plan(task, time.perf_counter() + 5).info["candidates"] >= 1
+    own = DiffusionPlanner(tmp_path / "s.pt", "one-hot", SamplerConfig(batch_network="own"))
+    assert own.batch_model is own.model and own.scheduler.config.prediction_type == "epsilon"
+    _, own_cond, own_first = own._conditioning(task)
+    assert not np.allclose(own_cond[-own.mcfg.scene_dim:], own_first[-own.mcfg.scene_dim:])  # two set encoders
+    blind = DiffusionPlanner(SHIPPED, "one-hot")
+    assert blind.batch_model is blind.model and blind.first_model is not blind.model
+    first = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(batch_network="first"))
+    assert first.batch_model is first.first_model and first.scheduler.config.prediction_type == "sample"
+    with pytest.raises(ValueError, match="batch_network"):
+        DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(batch_network="x0"))
+
+
 def test_paths_past_a_position_limit_are_clipped_and_derived_again(overfit):
     """Samples whose projected positions leave the joint range (here joint 4 pushed above its upper
     limit mid-path) come back inside it, still consistent (SPEC 6.4 holds after the time scaling)."""

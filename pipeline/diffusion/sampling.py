@@ -11,7 +11,9 @@ task's boxes.
 
 `DiffusionPlanner.plan` escalates, cheapest first: single-sample unguided tries with few steps (through
 the checkpoint's sibling network that predicts the clean trajectory, `<name>-x0.pt`, when there is one),
-then guided best-of-K batches; every candidate is validated and the first valid, executable one returned. The
+then guided best-of-K batches (the planner's own network, or the first tries' where
+`SamplerConfig.batch_network` says so: by default for a scene model); every candidate is validated and the
+first valid, executable one returned. The
 first tries' default schedule is a single DDIM step to alpha_bar = 1, whose update is the clipped x0
 prediction: the planner confirms that against diffusers' own step when it is built, then applies it
 directly (`_single_step_is_clipped_x0`).
@@ -40,6 +42,7 @@ from pipeline.planners.base import PlanOutcome, Planner, endpoint_payload_failur
 from pipeline.refine import RefineConfig, Refiner
 
 DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models"
+BATCH_NETWORKS = ("auto", "own", "first")  # SamplerConfig.batch_network
 
 
 def default_checkpoint(encoding: str, models: Path = DEFAULT_MODELS) -> Path:
@@ -123,8 +126,12 @@ class SamplerConfig:
     first_checkpoint: str = "auto"  # network of the first tries: "auto" = the checkpoint's sibling
     # <name>-x0.pt when there is one (a network that predicts the clean trajectory: its samples are the data's
     # own, mostly near-straight paths, valid first more often: 176 / 115 / 62 of 200 / 144 / 78 at 3 / 6 / 9 kg
-    # against 150 / 106 / 52), "" = the planner's own network, or a path. The batches always use the planner's
-    # own network, whose noise-like samples explore (README, "What carries the success").
+    # against 150 / 106 / 52), "" = the planner's own network, or a path.
+    batch_network: str = "auto"  # network of the batches: "own" = the planner's own (the paper's noise predictor,
+    # whose noise-like samples explore: docs/design.md, "What carries the success"), "first" = the first tries'
+    # network, "auto" = "first" when the planner's network reads the scene's box set (a scene model: its noise
+    # predictor barely reads the scene, `reports/predicted_collisions.json`; its x0 sibling, sampled in 5 DDIM
+    # steps from noise, solves more held-out scene tasks, `reports/scene_batch_network.json`), else "own"
     refine: RefineConfig = field(default_factory=lambda: diffusion_refine_config())  # the chain from samples to
     # trajectories, by default with the time-optimal timing of the accepted candidate (`diffusion_refine_config`);
     # its `profile_scales` are replaced by the checkpoint's own normalization when the planner is built
@@ -166,9 +173,11 @@ class DiffusionPlanner(Planner):
         kw = dict(num_train_timesteps=self.mcfg.num_train_timesteps, beta_schedule=self.mcfg.beta_schedule,
                   prediction_type=self.mcfg.prediction, clip_sample=True, timestep_spacing=self.cfg.timestep_spacing)
         make = DDIMScheduler if self.cfg.scheduler == "ddim" else DDPMScheduler
-        self.scheduler = make(**kw)  # the batches
-        self.scheduler.set_timesteps(self.cfg.n_steps)
         self.first_model, first_prediction = self._first_network(path)
+        self.batch_model = self.first_model if self._batches_on_first_network() else self.model
+        batch_prediction = first_prediction if self.batch_model is self.first_model else self.mcfg.prediction
+        self.scheduler = make(**{**kw, "prediction_type": batch_prediction})  # the batches
+        self.scheduler.set_timesteps(self.cfg.n_steps)
         self.first_scheduler = make(**{**kw, "prediction_type": first_prediction,
                                        **self._starting_at(self.cfg.first_start_step, self.cfg.n_first_steps)})
         self.first_scheduler.set_timesteps(self.cfg.n_first_steps)
@@ -219,6 +228,13 @@ class DiffusionPlanner(Planner):
                              f"(needs {(steps - 1) * ratio} <= start < {self.mcfg.num_train_timesteps})")
         return {"timestep_spacing": "leading", "steps_offset": offset}
 
+    def _batches_on_first_network(self) -> bool:
+        """Whether the batches sample with the first tries' network (`SamplerConfig.batch_network`)."""
+        choice = self.cfg.batch_network
+        if choice not in BATCH_NETWORKS:
+            raise ValueError(f"batch_network must be one of {BATCH_NETWORKS}, got {choice!r}")
+        return choice == "first" or (choice == "auto" and self.mcfg.scene_encoder == "set")
+
     def _first_network(self, path: Path) -> tuple[torch.nn.Module, str]:
         """The first tries' network (`SamplerConfig.first_checkpoint`) and what it predicts. It must read
         the same conditioning and normalization as the planner's own."""
@@ -258,10 +274,10 @@ class DiffusionPlanner(Planner):
         """The network for batches of k (the first tries' one with `first`): the module itself, or its
         frozen TorchScript trace (built once per network and batch size, outside any timed planning when
         `prepare` ran)."""
-        model = self.first_model if first else self.model
+        model = self.first_model if first else self.batch_model
         if not self.cfg.jit:
             return model
-        key = (model is not self.model, k)  # one trace per network: without a sibling both are the same
+        key = (model is not self.model, k)  # one trace per network and batch size, shared where both are one
         if key not in self._nets:
             example = (torch.zeros(k, self.n, self.mcfg.channels), torch.zeros(k, dtype=torch.long),
                        torch.zeros(k, self.mcfg.global_cond_dim - self.mcfg.step_embed_dim))
@@ -301,8 +317,8 @@ class DiffusionPlanner(Planner):
         ends[:, 7:] = self._zero_n
         code = _payload_code(self.encoding, float(task.payload_kg))
         boxes = list(task.obstacles)
-        cond = planning_conditioning(self.model, self.norm, code, task.start, task.goal, boxes)
-        first = cond if self.first_model is self.model else planning_conditioning(
+        cond = planning_conditioning(self.batch_model, self.norm, code, task.start, task.goal, boxes)
+        first = cond if self.first_model is self.batch_model else planning_conditioning(
             self.first_model, self.norm, code, task.start, task.goal, boxes)
         return ends, cond, first
 
