@@ -241,7 +241,7 @@ evaluate_mbm:
 # (@mix-15k: models/mix-15k, stages train_scene_15k*), random weights and toppra-torque, side by side:
 # how the learned prior scales with data.
 #   supernominal evaluate --section evaluate_mbm_15k
-evaluate_mbm_15k:
+evaluate_mbm_15k: &mbm_comparison  # the settings the comparisons below share (YAML merge keys, `<<`)
   tasks: ../shared/benchmarks/mbm/mbm-dev-small.json
   out: data/mbm/small-15k
   report: reports/mbm-15k
@@ -259,36 +259,20 @@ evaluate_mbm_15k:
 # The same tasks, the default scene models beside those trained with the collision term (@collision:
 # models/collision, stages train_scene_collision*), random weights and toppra-torque, side by side.
 #   supernominal evaluate --section evaluate_mbm_collision
-evaluate_mbm_collision:
-  tasks: ../shared/benchmarks/mbm/mbm-dev-small.json
+evaluate_mbm_collision: &mbm_collision
+  <<: *mbm_comparison
   out: data/mbm/small-collision
   report: reports/mbm-collision
   metrics: reports/mbm-collision/metrics.json
-  models: models
   methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@collision, diffusion-ddim/one-hot@random, toppra-torque]
-  reference: diffusion-ddim/one-hot
-  budget_s: 2.0
-  candidates: 8
-  workers: 2
-  chunk_tasks: 20
-  seed: 2025
-  record_tasks: 0
 
 # The same comparison with another seed: a second draw of the samplers' noise, of OMPL's and of the random weights.
 evaluate_mbm_collision_seed7:
-  tasks: ../shared/benchmarks/mbm/mbm-dev-small.json
+  <<: *mbm_collision
   out: data/mbm/small-collision-seed7
   report: reports/mbm-collision-seed7
   metrics: reports/mbm-collision-seed7/metrics.json
-  models: models
-  methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@collision, diffusion-ddim/one-hot@random, toppra-torque]
-  reference: diffusion-ddim/one-hot
-  budget_s: 2.0
-  candidates: 8
-  workers: 2
-  chunk_tasks: 20
   seed: 7
-  record_tasks: 0
 
 # The paper profile of the same: 682 tasks (bookshelf_small, box, cage, table_pick at 3 / 5 / 7 kg).
 #   supernominal evaluate --section evaluate_mbm_full
