@@ -13,7 +13,9 @@ at 0.05; without the refiner's collision avoidance (`avoid_steps = 0`); without 
 wedged ends (`escape_m = 0`); without avoidance and escape; without all three; more seeds per batch
 (`candidates = 16`); the batches sampled by the planner's own network (for a scene model its noise
 predictor, `batch_network = "own"`; by default its x0 sibling), as it is and without guidance,
-avoidance and escape; the avoidance with a longer descent (`avoid_steps = 150`); the avoidance
+avoidance and escape; the x0 batches without the noise predictor's batches after them
+(`own_batches = 0`; by default 8); the colliding first tries given the avoidance for 0.05 or 0.15 s
+(`first_avoid_s`; by default none); the avoidance with a longer descent (`avoid_steps = 150`); the avoidance
 evaluating every state, or every fourth, each step (`avoid_state_stride` 1 or 4; the default 2);
 avoidance steps of 0.05 rad (`avoid_step_rad`; default 0.03); exact checks every 5 steps
 (`avoid_check_every`; default 10); batches of 4 candidates (`candidates`; default 8); the
@@ -86,6 +88,9 @@ VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineCon
     "own-batches": {"batch_network": "own"},
     "own-batches-no-guidance-no-avoidance-no-escape": {"batch_network": "own", "guidance_beta": 0.0, "avoid_steps": 0,
                                                        "escape_m": 0.0},
+    "no-own-batches-after": {"own_batches": 0},
+    "first-avoid-0.05": {"first_avoid_s": 0.05},
+    "first-avoid-0.15": {"first_avoid_s": 0.15},
     "random-weights": {"random_weights": 0},
     "random-weights-no-guidance-no-avoidance-no-escape": {"random_weights": 0, "guidance_beta": 0.0, "avoid_steps": 0,
                                                          "escape_m": 0.0},

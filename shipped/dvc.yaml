@@ -814,8 +814,8 @@ stages:
     wdir: ..
     cmd: >-
       python benchmarks/scene_inference.py --per-family 20 --checkpoint models/one-hot-scene.pt
-      --variants default own-batches no-guidance-no-avoidance-no-escape own-batches-no-guidance-no-avoidance-no-escape
-      random-weights random-weights-no-guidance-no-avoidance-no-escape
+      --variants default own-batches no-own-batches-after first-avoid-0.15 no-guidance-no-avoidance-no-escape
+      own-batches-no-guidance-no-avoidance-no-escape random-weights random-weights-no-guidance-no-avoidance-no-escape
       --out reports/scene_batch_network.json
     deps:
       - models/one-hot-scene.pt

@@ -452,7 +452,7 @@ def test_scene_conditioned_model_trains_and_plans(overfit, tmp_path):
     task = Task("x", arrays["start"][0], arrays["goal"][0], 1.0, [TABLE])
     raw = planner._denoise(task, 2)
     assert raw.shape == (2, planner.n, mcfg.channels) and np.all(np.isfinite(raw))
-    _, cond, first_cond = planner._conditioning(task)  # the slots follow payload code and endpoints, as trained
+    _, cond, first_cond, _ = planner._conditioning(task)  # the slots follow payload code and endpoints, as trained
     ends = planner.norm.normalize_q(np.vstack([task.start, task.goal])).astype(np.float32)
     by_hand = np.concatenate([enc.normalize(enc.one_hot(1.0)), *ends, enc.scene_features([TABLE])]).astype(np.float32)
     assert np.array_equal(cond, by_hand) and first_cond is cond
@@ -469,16 +469,16 @@ def test_scene_blind_planning_conditioning_is_the_papers_bit_for_bit(overfit):
     arrays = load_arrays(root / "ds")
     planner = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(candidates=2, batches=1))
     task = Task("x", arrays["start"][0], arrays["goal"][0], 2.0, [TABLE, Box((0.5, 0.3, 0.4), (0.05, 0.1, 0.2))])
-    ends, cond, first_cond = planner._conditioning(task)
+    ends, cond, first_cond, own_cond = planner._conditioning(task)
     norm_ends = planner.norm.normalize_q(np.vstack([task.start, task.goal])).astype(np.float32)
     by_hand = np.concatenate([enc.normalize(enc.one_hot(2.0)).astype(np.float32), *norm_ends])
-    assert cond.dtype == np.float32 and np.array_equal(cond, by_hand) and first_cond is cond
+    assert cond.dtype == np.float32 and np.array_equal(cond, by_hand) and first_cond is cond and own_cond is cond
     assert np.array_equal(ends[:, :7], norm_ends)
     blind = Task("x", task.start, task.goal, 2.0, [TABLE])
     assert np.array_equal(planner._conditioning(blind)[1], cond)
     a = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(candidates=2, batches=1, seed=3))
     b = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(candidates=2, batches=1, seed=3))
-    assert np.array_equal(a._denoise(task, 2, conditioning=(ends, by_hand, by_hand)), b._denoise(task, 2))
+    assert np.array_equal(a._denoise(task, 2, conditioning=(ends, by_hand, by_hand, by_hand)), b._denoise(task, 2))
 
 
 def test_set_encoder_checkpoint_plans_with_the_tasks_boxes(overfit, tmp_path):
@@ -500,7 +500,7 @@ def test_set_encoder_checkpoint_plans_with_the_tasks_boxes(overfit, tmp_path):
     arrays = load_arrays(root / "ds")
     shelf = [TABLE, Box((0.5, 0.0, 0.3), (0.2, 0.3, 0.01))]
     task = Task("x", arrays["start"][0], arrays["goal"][0], 2.0, shelf)
-    _, cond, first_cond = planner._conditioning(task)
+    _, cond, first_cond, _ = planner._conditioning(task)
     with torch.no_grad():
         embedding = planner.model.encode_scene(torch.from_numpy(box_set_features(shelf)[None]),
                                                torch.ones(1, len(shelf), dtype=torch.bool))[0].numpy()
@@ -532,7 +532,8 @@ def test_a_scene_models_batches_sample_with_its_x0_sibling(overfit, tmp_path):
     """`batch_network="auto"`: a scene model (set encoder) samples its batches with the first tries'
     network, its x0 sibling, with that network's conditioning and an x0 schedule; "own" keeps the
     noise predictor; a scene-blind network keeps its own (the paper's configuration); anything else is
-    refused by name."""
+    refused by name. `own_batches` adds batches of the noise predictor after the x0 ones, for a scene
+    model only."""
     from pipeline.task_sampler import TABLE
 
     root, _ = overfit
@@ -545,17 +546,27 @@ def test_a_scene_models_batches_sample_with_its_x0_sibling(overfit, tmp_path):
     assert auto.scheduler.config.prediction_type == "sample" and len(auto.scheduler.timesteps) == 5
     arrays = load_arrays(root / "ds")
     task = Task("x", arrays["start"][0], arrays["goal"][0], 2.0, [TABLE])
-    _, cond, first_cond = auto._conditioning(task)
-    assert cond is first_cond  # one network: one conditioning
+    _, cond, first_cond, own_cond = auto._conditioning(task)
+    assert cond is first_cond and own_cond is not cond  # one network for both tries; the noise predictor its own
     auto.prepare()
     assert auto._net(2) is auto._net(2, first=True)
     assert auto.plan(task, time.perf_counter() + 5).info["candidates"] >= 1
     own = DiffusionPlanner(tmp_path / "s.pt", "one-hot", SamplerConfig(batch_network="own"))
     assert own.batch_model is own.model and own.scheduler.config.prediction_type == "epsilon"
-    _, own_cond, own_first = own._conditioning(task)
+    _, own_cond, own_first, own_own = own._conditioning(task)
     assert not np.allclose(own_cond[-own.mcfg.scene_dim:], own_first[-own.mcfg.scene_dim:])  # two set encoders
-    blind = DiffusionPlanner(SHIPPED, "one-hot")
+    # `own_batches`: after the x0 batches, batches of the noise predictor, exactly as "own" samples them
+    after = DiffusionPlanner(tmp_path / "s.pt", "one-hot", SamplerConfig(own_batches=1, seed=3))
+    own_seeded = DiffusionPlanner(tmp_path / "s.pt", "one-hot", SamplerConfig(batch_network="own", seed=3))
+    assert after._own_batch_count() == 1 and after.own_scheduler.config.prediction_type == "epsilon"
+    assert np.array_equal(after._denoise(task, 2, own=True), own_seeded._denoise(task, 2))
+    for extra in (0, 1):  # no first tries, no x0 batches: the noise predictor's batch is the only one
+        only = DiffusionPlanner(tmp_path / "s.pt", "one-hot", SamplerConfig(candidates=2, first_tries=0, batches=0,
+                                                                          own_batches=extra))
+        assert (only.plan(task, time.perf_counter() + 5).info["candidates"] >= 1) == bool(extra)
+    blind = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(own_batches=1))
     assert blind.batch_model is blind.model and blind.first_model is not blind.model
+    assert blind._own_batch_count() == 0 and blind.own_scheduler is blind.scheduler  # its batches are its own
     first = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(batch_network="first"))
     assert first.batch_model is first.first_model and first.scheduler.config.prediction_type == "sample"
     with pytest.raises(ValueError, match="batch_network"):

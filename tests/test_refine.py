@@ -446,7 +446,8 @@ def test_the_fallback_method_keeps_the_diffusion_plan_and_falls_back_to_ompl_whe
     assert row["method"] == "diffusion-ddim+ompl-refine/one-hot" and row["info"]["stage"] == "diffusion-ddim/one-hot"
     assert "fallback" not in row["info"]
 
-    empty = DiffusionPlanner(default_checkpoint("one-hot"), "one-hot", SamplerConfig(first_tries=0, batches=0))
+    empty = DiffusionPlanner(default_checkpoint("one-hot"), "one-hot", SamplerConfig(first_tries=0, batches=0,
+                                                                                        own_batches=0))
     fallback = FallbackPlanner(empty, OmplRefine(time_budget_s=10.0), time_budget_s=10.0, diffusion_share=0.25)
     task = _tabletop("detour", 3.0, [WALL])
     row = run_task(fallback, task, validator)

@@ -132,6 +132,15 @@ class SamplerConfig:
     # network, "auto" = "first" when the planner's network reads the scene's box set (a scene model: its noise
     # predictor barely reads the scene, `reports/predicted_collisions.json`; its x0 sibling, sampled in 5 DDIM
     # steps from noise, solves more held-out scene tasks, `reports/scene_batch_network.json`), else "own"
+    own_batches: int = 8  # when the batches sample with the first tries' network (`batch_network`), this many
+    # batches of the planner's own network after them, while the budget lasts (0 = none): the noise predictor's
+    # noise-like samples explore where the x0 network's near-straight ones have all failed (a tabletop task at
+    # 6 kg whose 66 x0 candidates cannot hold the payload; on 300 held-out procedural scene tasks 248 solved
+    # against 247, `benchmarks/scene_inference.py --variants default own-batches-after`)
+    first_avoid_s: float = 0.0  # time the refiner's collision avoidance (and escape moves) may spend on each
+    # colliding first try (0 = none: a colliding first try is dropped, and the batches take over). Measured at
+    # 0.05 and 0.15 s on the 300 held-out scene tasks: 248 solved either way, median plan time on the 246 both
+    # solve 0.85-0.9x, median duration 1.02-1.05x: plan + execute no shorter
     refine: RefineConfig = field(default_factory=lambda: diffusion_refine_config())  # the chain from samples to
     # trajectories, by default with the time-optimal timing of the accepted candidate (`diffusion_refine_config`);
     # its `profile_scales` are replaced by the checkpoint's own normalization when the planner is built
@@ -178,6 +187,10 @@ class DiffusionPlanner(Planner):
         batch_prediction = first_prediction if self.batch_model is self.first_model else self.mcfg.prediction
         self.scheduler = make(**{**kw, "prediction_type": batch_prediction})  # the batches
         self.scheduler.set_timesteps(self.cfg.n_steps)
+        self.own_scheduler = self.scheduler  # the batches of the planner's own network (`own_batches`)
+        if self.batch_model is not self.model:
+            self.own_scheduler = make(**kw)
+            self.own_scheduler.set_timesteps(self.cfg.n_steps)
         self.first_scheduler = make(**{**kw, "prediction_type": first_prediction,
                                        **self._starting_at(self.cfg.first_start_step, self.cfg.n_first_steps)})
         self.first_scheduler.set_timesteps(self.cfg.n_first_steps)
@@ -269,12 +282,19 @@ class DiffusionPlanner(Planner):
             self._net(self.cfg.first_batch, first=True)
         if self.cfg.candidates:
             self._net(self.cfg.candidates)
+            if self._own_batch_count():
+                self._net(self.cfg.candidates, own=True)
 
-    def _net(self, k: int, first: bool = False):
-        """The network for batches of k (the first tries' one with `first`): the module itself, or its
-        frozen TorchScript trace (built once per network and batch size, outside any timed planning when
-        `prepare` ran)."""
-        model = self.first_model if first else self.batch_model
+    def _own_batch_count(self) -> int:
+        """Batches of the planner's own network after the batches (`SamplerConfig.own_batches`): only
+        when the batches sample with another network."""
+        return self.cfg.own_batches if self.batch_model is not self.model else 0
+
+    def _net(self, k: int, first: bool = False, own: bool = False):
+        """The network for batches of k (the first tries' one with `first`, the planner's own with `own`,
+        else the batches'): the module itself, or its frozen TorchScript trace (built once per network and
+        batch size, outside any timed planning when `prepare` ran)."""
+        model = self.first_model if first else self.model if own else self.batch_model
         if not self.cfg.jit:
             return model
         key = (model is not self.model, k)  # one trace per network and batch size, shared where both are one
@@ -302,15 +322,16 @@ class DiffusionPlanner(Planner):
         np.clip(xn[:, :, :7], self._qlo_n, self._qhi_n, out=xn[:, :, :7])
         return x
 
-    def _conditioning(self, task: Task) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _conditioning(self, task: Task) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The task's inpainted rows (2, 21: normalized start and goal at rest) and the conditioning
-        vectors (D,) of the batches' network and of the first tries' network, float32 numpy, from
+        vectors (D,) of the batches' network, of the first tries' network and of the planner's own
+        network, float32 numpy, from
         `conditioning.planning_conditioning` (the builder training uses): payload code, endpoints, the
         fixed-slot boxes for `obstacle_cond` networks and, for a network with a set encoder
         (`scene_encoder = "set"`), its embedding of the task's boxes, computed here once per plan and
         network. A scene-blind network's vector is numpy only (each torch op costs several
-        microseconds warm, more than twice that when the plan starts cold); with one network, both
-        vectors are the same array."""
+        microseconds warm, more than twice that when the plan starts cold); where two are one
+        network, their vectors are the same array."""
         start_n, goal_n = self.norm.normalize_q(np.vstack([task.start, task.goal])).astype(np.float32)
         ends = np.zeros((2, 21), dtype=np.float32)
         ends[:, :7] = (start_n, goal_n)
@@ -320,20 +341,24 @@ class DiffusionPlanner(Planner):
         cond = planning_conditioning(self.batch_model, self.norm, code, task.start, task.goal, boxes)
         first = cond if self.first_model is self.batch_model else planning_conditioning(
             self.first_model, self.norm, code, task.start, task.goal, boxes)
-        return ends, cond, first
+        own = cond if self.model is self.batch_model else first if self.model is self.first_model else \
+            planning_conditioning(self.model, self.norm, code, task.start, task.goal, boxes)
+        return ends, cond, first, own
 
     @torch.no_grad()  # not inference_mode: the guidance steps take gradients inside
     def _denoise(self, task: Task, k: int, guide: bool = True, first: bool = False,
-                 conditioning: tuple | None = None) -> np.ndarray:
-        ends, cond, first_cond = conditioning or self._conditioning(task)
-        cond = first_cond if first else cond
+                 conditioning: tuple | None = None, own: bool = False) -> np.ndarray:
+        """k samples (k, N, C) unnormalized: the first tries' network with `first`, the planner's own
+        with `own` (`own_batches`), else the batches' network, each with its own schedule."""
+        ends, cond, first_cond, own_cond = conditioning or self._conditioning(task)
+        cond = first_cond if first else own_cond if own else cond
         cond = torch.from_numpy(np.repeat(cond[None], k, axis=0))  # a stride-0 batch costs the frozen network 0.3 ms a pass
         x = torch.randn((k, self.n, self.mcfg.channels), generator=self.generator)
         x = self._inpaint(x, ends)
         guided = guide and self.cfg.guidance_beta > 0 and len(task.obstacles) > 0  # no boxes, nothing to avoid
         boxes = boxes_tensor(list(task.obstacles)) if guided else None
-        net = self._net(k, first)
-        scheduler = self.first_scheduler if first else self.scheduler
+        net = self._net(k, first, own)
+        scheduler = self.first_scheduler if first else self.own_scheduler if own else self.scheduler
         clipped_x0 = first and self._first_step_is_clipped_x0
         for ts in scheduler.timesteps:
             with _mkldnn(self.cfg.mkldnn):
@@ -390,16 +415,22 @@ class DiffusionPlanner(Planner):
         if static:
             return PlanOutcome(None, static, {"candidates": 0})
         first = [self.cfg.first_batch] * (self.cfg.first_tries if self.cfg.first_batch else 0)
-        sizes = first + [self.cfg.candidates] * self.cfg.batches
+        batches = self.cfg.batches
+        sizes = first + [self.cfg.candidates] * (batches + self._own_batch_count())
         conditioning = self._conditioning(task)
         for batch, size in enumerate(sizes):
-            if batch and time.perf_counter() >= deadline:
+            now = time.perf_counter()
+            if batch and now >= deadline:
                 break
             is_first = batch < len(first)
             guide = not is_first or self.cfg.first_guidance
-            raw = self._denoise(task, size, guide, is_first, conditioning)
+            own = batch >= len(first) + batches
+            raw = self._denoise(task, size, guide, is_first, conditioning, own)
+            avoid_until = deadline
+            if is_first:
+                avoid_until = min(deadline, now + self.cfg.first_avoid_s) if self.cfg.first_avoid_s > 0 else None
             candidates = self.refiner.refine(task, raw[..., :7], raw[..., 7:14], raw[..., 14:21],
-                                             sampled_durations(raw), avoid_until=None if is_first else deadline)
+                                             sampled_durations(raw), avoid_until=avoid_until)
             for candidate in candidates:
                 tried += 1
                 accepted = (candidate if isinstance(candidate, str)
