@@ -67,7 +67,7 @@ def main(argv=None) -> int:
         ap.error("--n must be >= 1 and --budget > 0")
     import torch
 
-    from pipeline.core.tasks import TaskFileError, load_tasks
+    from pipeline.core.tasks import TaskFileError, load_tasks, write_atomic
     from pipeline.core.validity import Validator
     from pipeline.diffusion.sampling import default_checkpoint
     from pipeline.planners import forget_memos, make_planner
@@ -112,12 +112,8 @@ def main(argv=None) -> int:
         report = {**provenance("plan_profile.py", argv), "checkpoint": checkpoint, "tasks": args.tasks,
                   "payload_kg": args.payload, "successful_only": args.successful_only, "planned": len(rows),
                   "kept": len(kept), "plan_time_median_s": total, "part_median_s": medians, "rows": rows}
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(json.dumps(report, indent=1))
-        tmp.replace(out)
-        print(f"wrote {out}")
+        write_atomic(Path(args.out), (json.dumps(report, indent=1) + "\n").encode())
+        print(f"wrote {args.out}")
     return 0
 
 
