@@ -95,7 +95,7 @@ def main() -> None:
             raw_n, proj_n, shift = [], [], []
             for i in picks:
                 task = Task(f"row-{i}", arrays["start"][i], arrays["goal"][i], float(arrays["label"][i]), [])
-                raw = planner._denoise(task, 1, guide=False, first=first)
+                raw = planner._denoise(task, 1, guide=False, role="first" if first else "batch")
                 q, _, _ = _projected(planner, task, raw)
                 raw_n.append(norm.normalize_q(raw[0, :, :7]))
                 proj_n.append(norm.normalize_q(q[0]))

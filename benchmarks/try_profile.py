@@ -65,7 +65,7 @@ def main() -> None:
 
         setattr(obj, name, wrapper)
 
-    net = planner._net(1, first=True)
+    net = planner._net(1, "first")
 
     def network(*a):
         t0 = time.perf_counter()

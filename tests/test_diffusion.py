@@ -166,7 +166,7 @@ def test_first_try_network_is_the_sibling_x0_checkpoint_when_there_is_one(overfi
     root, _ = overfit
     own = DiffusionPlanner(root / "m.pt", "one-hot")  # no sibling
     assert own.first_model is own.model and own.first_scheduler.config.prediction_type == "epsilon"
-    assert own._net(1, first=True) is own._net(1)  # one network, one trace
+    assert own._net(1, "first") is own._net(1)  # one network, one trace
     small = dict(steps=5, batch_size=4, warmup_steps=1, log_every=5, down_dims=(16, 32), blocks=1, val_fraction=0.5)
     (tmp_path / "m.pt").write_bytes((root / "m.pt").read_bytes())
     train("one-hot", root / "ds", tmp_path / "m-x0.pt", TrainConfig(**small, prediction="sample"), progress=False)
@@ -174,7 +174,7 @@ def test_first_try_network_is_the_sibling_x0_checkpoint_when_there_is_one(overfi
     assert paired.first_model is not paired.model
     assert paired.first_scheduler.config.prediction_type == "sample" and paired.scheduler.config.prediction_type == "epsilon"
     paired.prepare()
-    assert paired._net(1, first=True) is not paired._net(1)
+    assert paired._net(1, "first") is not paired._net(1)
     arrays = load_arrays(root / "ds")
     task = Task("x", arrays["start"][0], arrays["goal"][0], 1.0, [])
     assert paired.plan(task, time.perf_counter() + 10).info["candidates"] >= 1
@@ -199,7 +199,7 @@ def test_the_x0_network_samples_smoother_first_tries_than_the_noise_predictor():
         planner = DiffusionPlanner(checkpoint, "one-hot", SamplerConfig(seed=0, first_checkpoint=""))
         rough, moved = [], []
         for task in load_tasks(EVAL_TASKS)[:30]:
-            raw = planner._denoise(task, 4, guide=False, first=True)
+            raw = planner._denoise(task, 4, guide=False, role="first")
             rough.append(np.abs(np.diff(planner.norm.normalize_q(raw[..., :7]), axis=1)).mean())
             q = project_profile(raw[..., :7], raw[..., 7:14], raw[..., 14:21], task.start, task.goal,
                                 planner.refiner.config.profile_scales)[0]
@@ -307,7 +307,7 @@ def test_single_step_first_tries_apply_diffusers_ddim_update_as_the_clipped_x0()
     stepped = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=4))
     assert fast._first_step_is_clipped_x0
     stepped._first_step_is_clipped_x0 = False
-    a, b = (p._denoise(task, 3, guide=False, first=True) for p in (fast, stepped))
+    a, b = (p._denoise(task, 3, guide=False, role="first") for p in (fast, stepped))
     assert np.array_equal(a, b) and not np.array_equal(a[0], a[1])
     assert not fast._single_step_is_clipped_x0(fast.scheduler)  # the batches: 5 steps of the noise network
     assert not DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(first_steps=2, first_start=-1))._first_step_is_clipped_x0
@@ -452,10 +452,11 @@ def test_scene_conditioned_model_trains_and_plans(overfit, tmp_path):
     task = Task("x", arrays["start"][0], arrays["goal"][0], 1.0, [TABLE])
     raw = planner._denoise(task, 2)
     assert raw.shape == (2, planner.n, mcfg.channels) and np.all(np.isfinite(raw))
-    _, cond, first_cond, _ = planner._conditioning(task)  # the slots follow payload code and endpoints, as trained
+    vectors = planner._conditioning(task)[1]  # the slots follow payload code and endpoints, as trained
+    cond = vectors["batch"]
     ends = planner.norm.normalize_q(np.vstack([task.start, task.goal])).astype(np.float32)
     by_hand = np.concatenate([enc.normalize(enc.one_hot(1.0)), *ends, enc.scene_features([TABLE])]).astype(np.float32)
-    assert np.array_equal(cond, by_hand) and first_cond is cond
+    assert np.array_equal(cond, by_hand) and vectors["first"] is cond
 
 
 def test_scene_blind_planning_conditioning_is_the_papers_bit_for_bit(overfit):
@@ -469,16 +470,17 @@ def test_scene_blind_planning_conditioning_is_the_papers_bit_for_bit(overfit):
     arrays = load_arrays(root / "ds")
     planner = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(candidates=2, batches=1))
     task = Task("x", arrays["start"][0], arrays["goal"][0], 2.0, [TABLE, Box((0.5, 0.3, 0.4), (0.05, 0.1, 0.2))])
-    ends, cond, first_cond, own_cond = planner._conditioning(task)
+    ends, vectors = planner._conditioning(task)
+    cond = vectors["batch"]
     norm_ends = planner.norm.normalize_q(np.vstack([task.start, task.goal])).astype(np.float32)
     by_hand = np.concatenate([enc.normalize(enc.one_hot(2.0)).astype(np.float32), *norm_ends])
-    assert cond.dtype == np.float32 and np.array_equal(cond, by_hand) and first_cond is cond and own_cond is cond
+    assert cond.dtype == np.float32 and np.array_equal(cond, by_hand) and vectors["first"] is cond and vectors["own"] is cond
     assert np.array_equal(ends[:, :7], norm_ends)
     blind = Task("x", task.start, task.goal, 2.0, [TABLE])
-    assert np.array_equal(planner._conditioning(blind)[1], cond)
+    assert np.array_equal(planner._conditioning(blind)[1]["batch"], cond)
     a = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(candidates=2, batches=1, seed=3))
     b = DiffusionPlanner(root / "m.pt", "one-hot", SamplerConfig(candidates=2, batches=1, seed=3))
-    assert np.array_equal(a._denoise(task, 2, conditioning=(ends, by_hand, by_hand, by_hand)), b._denoise(task, 2))
+    assert np.array_equal(a._denoise(task, 2, conditioning=(ends, dict.fromkeys(("first", "batch", "own"), by_hand))), b._denoise(task, 2))
 
 
 def test_set_encoder_checkpoint_plans_with_the_tasks_boxes(overfit, tmp_path):
@@ -500,14 +502,14 @@ def test_set_encoder_checkpoint_plans_with_the_tasks_boxes(overfit, tmp_path):
     arrays = load_arrays(root / "ds")
     shelf = [TABLE, Box((0.5, 0.0, 0.3), (0.2, 0.3, 0.01))]
     task = Task("x", arrays["start"][0], arrays["goal"][0], 2.0, shelf)
-    _, cond, first_cond, _ = planner._conditioning(task)
+    cond = planner._conditioning(task)[1]["batch"]
     with torch.no_grad():
         embedding = planner.model.encode_scene(torch.from_numpy(box_set_features(shelf)[None]),
                                                torch.ones(1, len(shelf), dtype=torch.bool))[0].numpy()
     blind_part = cond[:-planner.mcfg.scene_dim]
     assert cond.shape == (planner.mcfg.global_cond_dim - planner.mcfg.step_embed_dim,)
     assert np.allclose(cond[-planner.mcfg.scene_dim:], embedding, atol=1e-6)
-    other = planner._conditioning(Task("x", task.start, task.goal, 2.0, [TABLE]))[1]
+    other = planner._conditioning(Task("x", task.start, task.goal, 2.0, [TABLE]))[1]["batch"]
     assert np.array_equal(other[:-planner.mcfg.scene_dim], blind_part) and not np.allclose(other, cond)
     planner.prepare()
     outcome = planner.plan(task, time.perf_counter() + 5)
@@ -546,20 +548,20 @@ def test_a_scene_models_batches_sample_with_its_x0_sibling(overfit, tmp_path):
     assert auto.scheduler.config.prediction_type == "sample" and len(auto.scheduler.timesteps) == 5
     arrays = load_arrays(root / "ds")
     task = Task("x", arrays["start"][0], arrays["goal"][0], 2.0, [TABLE])
-    _, cond, first_cond, own_cond = auto._conditioning(task)
-    assert cond is first_cond and own_cond is not cond  # one network for both tries; the noise predictor its own
+    vectors = auto._conditioning(task)[1]
+    assert vectors["batch"] is vectors["first"] and vectors["own"] is not vectors["batch"]  # one network for both tries; the noise predictor its own
     auto.prepare()
-    assert auto._net(2) is auto._net(2, first=True)
+    assert auto._net(2) is auto._net(2, "first")
     assert auto.plan(task, time.perf_counter() + 5).info["candidates"] >= 1
     own = DiffusionPlanner(tmp_path / "s.pt", "one-hot", SamplerConfig(batch_network="own"))
     assert own.batch_model is own.model and own.scheduler.config.prediction_type == "epsilon"
-    _, own_cond, own_first, own_own = own._conditioning(task)
-    assert not np.allclose(own_cond[-own.mcfg.scene_dim:], own_first[-own.mcfg.scene_dim:])  # two set encoders
+    vectors = own._conditioning(task)[1]
+    assert not np.allclose(vectors["batch"][-own.mcfg.scene_dim:], vectors["first"][-own.mcfg.scene_dim:])  # two set encoders
     # `own_batches`: after the x0 batches, batches of the noise predictor, exactly as "own" samples them
     after = DiffusionPlanner(tmp_path / "s.pt", "one-hot", SamplerConfig(own_batches=1, seed=3))
     own_seeded = DiffusionPlanner(tmp_path / "s.pt", "one-hot", SamplerConfig(batch_network="own", seed=3))
     assert after._own_batch_count() == 1 and after.own_scheduler.config.prediction_type == "epsilon"
-    assert np.array_equal(after._denoise(task, 2, own=True), own_seeded._denoise(task, 2))
+    assert np.array_equal(after._denoise(task, 2, role="own"), own_seeded._denoise(task, 2))
     for extra in (0, 1):  # no first tries, no x0 batches: the noise predictor's batch is the only one
         only = DiffusionPlanner(tmp_path / "s.pt", "one-hot", SamplerConfig(candidates=2, first_tries=0, batches=0,
                                                                           own_batches=extra))
@@ -571,6 +573,28 @@ def test_a_scene_models_batches_sample_with_its_x0_sibling(overfit, tmp_path):
     assert first.batch_model is first.first_model and first.scheduler.config.prediction_type == "sample"
     with pytest.raises(ValueError, match="batch_network"):
         DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(batch_network="x0"))
+
+
+def test_a_task_plans_the_same_alone_or_after_other_tasks():
+    """Each plan draws its noise from the planner's seed and the task (`task_seed`): a task planned after
+    others, by a planner that has planned them, gets the trajectory it gets planned first; another seed,
+    another payload or another id of the same motion draw other noise."""
+    from pipeline.core.tasks import load_tasks
+    from pipeline.diffusion.sampling import task_seed
+
+    tasks = [t.with_payload(3.0) for t in load_tasks(EVAL_TASKS)[:3]]
+    deadline = lambda: time.perf_counter() + 30  # noqa: E731 - no plan here nears it
+
+    def planned(seed: int, order):
+        planner = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig(seed=seed))
+        return [planner.plan(t, deadline()).trajectory for t in order][-1]
+
+    alone, after = planned(0, tasks[2:]), planned(0, tasks)
+    assert alone is not None and np.array_equal(alone.q, after.q) and np.array_equal(alone.t, after.t)
+    assert not np.array_equal(planned(1, tasks[2:]).q, alone.q)
+    seeds = {task_seed(0, tasks[2]), task_seed(1, tasks[2]), task_seed(0, tasks[2].with_payload(6.0)),
+             task_seed(0, dataclasses.replace(tasks[2], id="other"))}
+    assert len(seeds) == 4 and task_seed(0, tasks[2]) == task_seed(0, dataclasses.replace(tasks[2]))
 
 
 def test_paths_past_a_position_limit_are_clipped_and_derived_again(overfit):

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import hashlib
 import time
 import warnings
 from dataclasses import dataclass, field, replace
@@ -43,6 +44,16 @@ from pipeline.refine import RefineConfig, Refiner
 
 DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models"
 BATCH_NETWORKS = ("auto", "own", "first")  # SamplerConfig.batch_network
+ROLES = ("first", "batch", "own")  # what a denoising call samples for, each with its network, schedule and
+# conditioning (`DiffusionPlanner.roles`): the single-sample first tries, the guided best-of-K batches, and
+# the batches of the planner's own network after those (`SamplerConfig.own_batches`)
+
+
+def task_seed(seed: int, task: Task) -> int:
+    """The noise seed of one plan: a function of the planner's seed and the task's id and payload alone, so
+    that a task plans the same whether it is planned alone or after others, in any order or chunking."""
+    key = f"{int(seed)}\0{task.id}\0{float(task.payload_kg)!r}".encode()
+    return int.from_bytes(hashlib.sha256(key).digest()[:8], "little")
 
 
 def default_checkpoint(encoding: str, models: Path = DEFAULT_MODELS) -> Path:
@@ -144,7 +155,7 @@ class SamplerConfig:
     refine: RefineConfig = field(default_factory=lambda: diffusion_refine_config())  # the chain from samples to
     # trajectories, by default with the time-optimal timing of the accepted candidate (`diffusion_refine_config`);
     # its `profile_scales` are replaced by the checkpoint's own normalization when the planner is built
-    seed: int = 0
+    seed: int = 0  # each plan draws its noise from `task_seed(seed, task)`
     jit: bool = True  # run the network as a frozen TorchScript trace (one per batch size): 1.2 ms against 2.3 ms eager
     mkldnn: bool = False  # oneDNN convolutions: measured slower at these sizes (batch 8: 11.8 ms a pass against
     # 7.7 ms with PyTorch's own im2col convolution; batch 1 takes the latter either way)
@@ -194,11 +205,13 @@ class DiffusionPlanner(Planner):
         self.first_scheduler = make(**{**kw, "prediction_type": first_prediction,
                                        **self._starting_at(self.cfg.first_start_step, self.cfg.n_first_steps)})
         self.first_scheduler.set_timesteps(self.cfg.n_first_steps)
+        self.roles = {"first": (self.first_model, self.first_scheduler), "batch": (self.batch_model, self.scheduler),
+                      "own": (self.model, self.own_scheduler)}  # role -> (network, scheduler), `ROLES`
         self.dynamics = PayloadDynamics()
         self.torch_panda = TorchPanda(torch.float32)
         self._torch_dyn = None
         self.generator = torch.Generator().manual_seed(self.cfg.seed)
-        self._nets: dict[tuple[bool, int], torch.nn.Module] = {}  # (the first tries' own network?, batch size)
+        self._nets: dict[tuple[bool, int], torch.nn.Module] = {}  # (another network than the planner's own?, batch size)
         n = self.mcfg.horizon
         self.n = n
         lo, hi = self.norm.lo, self.norm.hi
@@ -279,22 +292,23 @@ class DiffusionPlanner(Planner):
     def prepare(self) -> None:
         torch.set_num_threads(1)  # one intra-op thread: latency is per-op overhead, and it never oversubscribes
         if self.cfg.first_batch:
-            self._net(self.cfg.first_batch, first=True)
+            self._net(self.cfg.first_batch, "first")
         if self.cfg.candidates:
-            self._net(self.cfg.candidates)
+            self._net(self.cfg.candidates, "batch")
             if self._own_batch_count():
-                self._net(self.cfg.candidates, own=True)
+                self._net(self.cfg.candidates, "own")
 
     def _own_batch_count(self) -> int:
         """Batches of the planner's own network after the batches (`SamplerConfig.own_batches`): only
         when the batches sample with another network."""
         return self.cfg.own_batches if self.batch_model is not self.model else 0
 
-    def _net(self, k: int, first: bool = False, own: bool = False):
-        """The network for batches of k (the first tries' one with `first`, the planner's own with `own`,
-        else the batches'): the module itself, or its frozen TorchScript trace (built once per network and
-        batch size, outside any timed planning when `prepare` ran)."""
-        model = self.first_model if first else self.model if own else self.batch_model
+    def _net(self, k: int, role: str = "batch"):
+        """The network of `role` (`ROLES`) for batches of k: the module itself, or its frozen TorchScript
+        trace (built once per network and batch size, outside any timed planning when `prepare` ran)."""
+        if role not in self.roles:
+            raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+        model = self.roles[role][0]
         if not self.cfg.jit:
             return model
         key = (model is not self.model, k)  # one trace per network and batch size, shared where both are one
@@ -322,44 +336,43 @@ class DiffusionPlanner(Planner):
         np.clip(xn[:, :, :7], self._qlo_n, self._qhi_n, out=xn[:, :, :7])
         return x
 
-    def _conditioning(self, task: Task) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The task's inpainted rows (2, 21: normalized start and goal at rest) and the conditioning
-        vectors (D,) of the batches' network, of the first tries' network and of the planner's own
-        network, float32 numpy, from
-        `conditioning.planning_conditioning` (the builder training uses): payload code, endpoints, the
-        fixed-slot boxes for `obstacle_cond` networks and, for a network with a set encoder
-        (`scene_encoder = "set"`), its embedding of the task's boxes, computed here once per plan and
-        network. A scene-blind network's vector is numpy only (each torch op costs several
-        microseconds warm, more than twice that when the plan starts cold); where two are one
-        network, their vectors are the same array."""
+    def _conditioning(self, task: Task) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The task's inpainted rows (2, 21: normalized start and goal at rest) and, per role (`ROLES`), the
+        conditioning vector (D,) of its network, float32 numpy, from `conditioning.planning_conditioning`
+        (the builder training uses): payload code, endpoints, the fixed-slot boxes for `obstacle_cond`
+        networks and, for a network with a set encoder (`scene_encoder = "set"`), its embedding of the
+        task's boxes, computed here once per plan and network. A scene-blind network's vector is numpy only
+        (each torch op costs several microseconds warm, more than twice that when the plan starts cold);
+        roles that share a network share the same array."""
         start_n, goal_n = self.norm.normalize_q(np.vstack([task.start, task.goal])).astype(np.float32)
         ends = np.zeros((2, 21), dtype=np.float32)
         ends[:, :7] = (start_n, goal_n)
         ends[:, 7:] = self._zero_n
         code = _payload_code(self.encoding, float(task.payload_kg))
         boxes = list(task.obstacles)
-        cond = planning_conditioning(self.batch_model, self.norm, code, task.start, task.goal, boxes)
-        first = cond if self.first_model is self.batch_model else planning_conditioning(
-            self.first_model, self.norm, code, task.start, task.goal, boxes)
-        own = cond if self.model is self.batch_model else first if self.model is self.first_model else \
-            planning_conditioning(self.model, self.norm, code, task.start, task.goal, boxes)
-        return ends, cond, first, own
+        by_network: dict[int, np.ndarray] = {}
+        vectors = {}
+        for role, (network, _) in self.roles.items():
+            if id(network) not in by_network:
+                by_network[id(network)] = planning_conditioning(network, self.norm, code, task.start, task.goal, boxes)
+            vectors[role] = by_network[id(network)]
+        return ends, vectors
 
     @torch.no_grad()  # not inference_mode: the guidance steps take gradients inside
-    def _denoise(self, task: Task, k: int, guide: bool = True, first: bool = False,
-                 conditioning: tuple | None = None, own: bool = False) -> np.ndarray:
-        """k samples (k, N, C) unnormalized: the first tries' network with `first`, the planner's own
-        with `own` (`own_batches`), else the batches' network, each with its own schedule."""
-        ends, cond, first_cond, own_cond = conditioning or self._conditioning(task)
-        cond = first_cond if first else own_cond if own else cond
-        cond = torch.from_numpy(np.repeat(cond[None], k, axis=0))  # a stride-0 batch costs the frozen network 0.3 ms a pass
+    def _denoise(self, task: Task, k: int, guide: bool = True, role: str = "batch",
+                 conditioning: tuple | None = None) -> np.ndarray:
+        """k samples (k, N, C) unnormalized, drawn with the network, schedule and conditioning of `role`
+        (`ROLES`); `conditioning`: `_conditioning(task)` when the caller has it."""
+        if role not in self.roles:
+            raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+        ends, vectors = conditioning or self._conditioning(task)
+        cond = torch.from_numpy(np.repeat(vectors[role][None], k, axis=0))  # a stride-0 batch costs the frozen network 0.3 ms a pass
         x = torch.randn((k, self.n, self.mcfg.channels), generator=self.generator)
         x = self._inpaint(x, ends)
         guided = guide and self.cfg.guidance_beta > 0 and len(task.obstacles) > 0  # no boxes, nothing to avoid
         boxes = boxes_tensor(list(task.obstacles)) if guided else None
-        net = self._net(k, first, own)
-        scheduler = self.first_scheduler if first else self.own_scheduler if own else self.scheduler
-        clipped_x0 = first and self._first_step_is_clipped_x0
+        net, scheduler = self._net(k, role), self.roles[role][1]
+        clipped_x0 = role == "first" and self._first_step_is_clipped_x0
         for ts in scheduler.timesteps:
             with _mkldnn(self.cfg.mkldnn):
                 pred = net(x, ts.expand(k), cond)  # the noise or x0, as the scheduler's prediction_type says
@@ -414,20 +427,18 @@ class DiffusionPlanner(Planner):
         static = endpoint_payload_failure(task, self.dynamics)
         if static:
             return PlanOutcome(None, static, {"candidates": 0})
-        first = [self.cfg.first_batch] * (self.cfg.first_tries if self.cfg.first_batch else 0)
-        batches = self.cfg.batches
-        sizes = first + [self.cfg.candidates] * (batches + self._own_batch_count())
+        self.generator.manual_seed(task_seed(self.cfg.seed, task))
+        first = self.cfg.first_tries if self.cfg.first_batch else 0
+        schedule = ([("first", self.cfg.first_batch)] * first + [("batch", self.cfg.candidates)] * self.cfg.batches
+                    + [("own", self.cfg.candidates)] * self._own_batch_count())
         conditioning = self._conditioning(task)
-        for batch, size in enumerate(sizes):
+        for batch, (role, size) in enumerate(schedule):
             now = time.perf_counter()
             if batch and now >= deadline:
                 break
-            is_first = batch < len(first)
-            guide = not is_first or self.cfg.first_guidance
-            own = batch >= len(first) + batches
-            raw = self._denoise(task, size, guide, is_first, conditioning, own)
+            raw = self._denoise(task, size, role != "first" or self.cfg.first_guidance, role, conditioning)
             avoid_until = deadline
-            if is_first:
+            if role == "first":
                 avoid_until = min(deadline, now + self.cfg.first_avoid_s) if self.cfg.first_avoid_s > 0 else None
             candidates = self.refiner.refine(task, raw[..., :7], raw[..., 7:14], raw[..., 14:21],
                                              sampled_durations(raw), avoid_until=avoid_until)
