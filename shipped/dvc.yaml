@@ -7,6 +7,15 @@
 #   dvc repro shipped/dvc.yaml:evaluate_mbm   # one stage (and what it needs)
 #
 # The default pipeline (`make repro`, the top-level dvc.yaml) is the quick one.
+#
+# Frozen (`frozen: true`): the stages that made the shipped models and the data they trained on. Those
+# datasets are in no DVC remote, and a regenerated dataset never has the recorded hash: its rows carry
+# the planners' wall-clock plan times. `dvc repro` therefore keeps the models in models/ (git files)
+# and recomputes only the evaluations after them. To retrain one on regenerated data (hours; new
+# weights, new reports), delete the `frozen: true` lines of its stage and of its data stage, then
+# `dvc repro shipped/dvc.yaml:<stage>`.
+# `train_scene` and `train_scene_x0` trained on an earlier generation of data/mix than `scene_mix_data`
+# now records (docs/pipeline.md, "Frozen stages").
 vars:
   - encodings: [numeric, one-hot, less-than, supported-range]
 
@@ -15,6 +24,7 @@ vars:
 # one listed that the command never runs, so a change to the planners does not retrain a model.
 stages:
   ship_data:
+    frozen: true
     wdir: ..
     cmd: supernominal datagen --params params.yaml --n 12000 --seed 1 --out data/train-12k --report reports/data/train-12k
     deps:
@@ -90,6 +100,7 @@ stages:
   train_ship:
     foreach: ${encodings}
     do:
+      frozen: true
       wdir: ..
       cmd: >-
         supernominal train --encoding ${item} --data data/train-12k --params params.yaml --section train_ship
@@ -123,6 +134,7 @@ stages:
   train_ship_x0:
     foreach: ${encodings}
     do:
+      frozen: true
       wdir: ..
       cmd: >-
         supernominal train --encoding ${item} --data data/train-12k --params params.yaml --section train_ship_x0
@@ -154,6 +166,7 @@ stages:
             cache: false
 
   train_scene:
+    frozen: true
     wdir: ..
     cmd: >-
       supernominal train --encoding one-hot --data data/mix --params params.yaml --section train_scene
@@ -185,6 +198,7 @@ stages:
           cache: false
 
   train_scene_x0:
+    frozen: true
     wdir: ..
     cmd: >-
       supernominal train --encoding one-hot --data data/mix --params params.yaml --section train_scene_x0
@@ -219,6 +233,7 @@ stages:
   # shards are data/mix's with the same package versions), the same networks and sections; compared on
   # held-out procedural scenes
   scene_mix_15k_data:
+    frozen: true
     wdir: ..
     cmd: supernominal datagen --params profiles/scene-mix.yaml --n 15000 --out data/mix-15k --report reports/data/mix-15k
     deps:
@@ -251,6 +266,7 @@ stages:
           cache: false
 
   train_scene_15k:
+    frozen: true
     wdir: ..
     cmd: >-
       supernominal train --encoding one-hot --data data/mix-15k --params params.yaml --section train_scene
@@ -282,6 +298,7 @@ stages:
           cache: false
 
   train_scene_15k_x0:
+    frozen: true
     wdir: ..
     cmd: >-
       supernominal train --encoding one-hot --data data/mix-15k --params params.yaml --section train_scene_x0
@@ -378,6 +395,7 @@ stages:
   # the scene mix timed time-optimally at each row's label, and the scene model trained on it (the same
   # sections as train_scene / train_scene_x0): a network whose own timing is near the fastest
   retime_mix:
+    frozen: true
     wdir: ..
     cmd: supernominal retime data/mix --out data/mix-time-optimal --limit-scale 0.99 --workers 2
     deps:
@@ -400,6 +418,7 @@ stages:
       - data/mix-time-optimal
 
   train_scene_time_optimal:
+    frozen: true
     wdir: ..
     cmd: >-
       supernominal train --encoding one-hot --data data/mix-time-optimal --params params.yaml --section train_scene
@@ -431,6 +450,7 @@ stages:
           cache: false
 
   train_scene_time_optimal_x0:
+    frozen: true
     wdir: ..
     cmd: >-
       supernominal train --encoding one-hot --data data/mix-time-optimal --params params.yaml --section train_scene_x0

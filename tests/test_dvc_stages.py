@@ -34,6 +34,7 @@ class StageDef:
     deps: tuple[Path, ...]             # file and folder deps (not params)
     params: tuple[tuple[Path, str], ...]  # (params file, dotted key) per listed key
     outs: tuple[Path, ...]             # outs, metrics and plots
+    frozen: bool = False               # `frozen: true`: never run by `dvc repro`, deps never checked
 
     @property
     def label(self) -> str:
@@ -53,7 +54,7 @@ def dvc_stages(dvc_file: str) -> dict[str, StageDef]:
             params = tuple((Path(d.fs_path), key) for d in st.deps if hasattr(d, "params") for key in d.params)
             deps = tuple(Path(d.fs_path) for d in st.deps if not hasattr(d, "params"))
             out[name] = StageDef(dvc_file, name, st.cmd, Path(st.wdir), deps, params,
-                                 tuple(Path(o.fs_path) for o in st.outs))
+                                 tuple(Path(o.fs_path) for o in st.outs), bool(st.frozen))
         return out
     finally:
         repo.close()
@@ -219,6 +220,18 @@ def test_both_files_are_read_with_their_expansions():
     assert "${" not in " ".join(s.cmd for s in ALL_STAGES.values())
     assert {s.wdir.resolve() for s in SHIPPED.values()} == {ROOT}
     assert ROOT / "models/one-hot.pt" in SHIPPED["train_ship@one-hot"].outs
+
+
+def test_only_data_and_training_stages_are_frozen():
+    """A frozen stage is never rerun and its deps are never checked (docs/pipeline.md, "Frozen
+    stages"). Only the stages that make the shipped models and their data may be frozen, so that every
+    evaluation and benchmark a report comes from stays what `dvc repro` makes; the quick pipeline
+    freezes nothing."""
+    making = (["supernominal", "datagen"], ["supernominal", "train"], ["supernominal", "retime"])
+    frozen = [s for s in ALL_STAGES.values() if s.frozen]
+    assert {s.file for s in frozen} == {"shipped/dvc.yaml"}
+    assert [s.label for s in frozen if s.cmd.split()[:2] not in making] == []
+    assert SHIPPED["train_ship@one-hot"].frozen and not SHIPPED["evaluate_mbm"].frozen
 
 
 @pytest.mark.parametrize("label", sorted(ALL_STAGES))
