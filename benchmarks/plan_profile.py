@@ -37,6 +37,7 @@ PARTS = {  # label -> (module path suffix, function name)
     "  time-optimal timing": ("pipeline/refine/time_optimal.py", "time_optimal_timing"),
     "  clearance check": ("pipeline/core/clearance.py", "keeps_clearance"),
     "  SPEC 8 execution check": ("pipeline/core/execution.py", "check_executable"),
+    "SPEC 6 validation (wherever called)": ("pipeline/core/validity.py", "_check"),
     "exact collision checks (broadphase)": ("pipeline/core/scene.py", "_broadphase_batch"),
 }
 
