@@ -146,12 +146,12 @@ class SamplerConfig:
     own_batches: int = 8  # when the batches sample with the first tries' network (`batch_network`), this many
     # batches of the planner's own network after them, while the budget lasts (0 = none): the noise predictor's
     # noise-like samples explore where the x0 network's near-straight ones have all failed (a tabletop task at
-    # 6 kg whose 66 x0 candidates cannot hold the payload; on 300 held-out procedural scene tasks 246 solved
-    # against 245 without them, `reports/scene_batch_network.json`, variant no-own-batches-after)
+    # 6 kg whose 66 x0 candidates cannot hold the payload; on 300 held-out procedural scene tasks 245 solved
+    # with and without them, `reports/scene_batch_network.json`, variant no-own-batches-after)
     first_avoid_s: float = 0.0  # time the refiner's collision avoidance (and escape moves) may spend on each
     # colliding first try (0 = none: a colliding first try is dropped, and the batches take over). At 0.15 s,
     # on the 300 held-out scene tasks (variant first-avoid-0.15): as many solved, median plan time over the
-    # tasks both solve 0.6x to 0.9x in three runs, median duration 1.0x to 1.03x (docs/design.md)
+    # tasks both solve 0.6x to 0.9x in four runs, median duration 1.0x to 1.06x (docs/design.md)
     refine: RefineConfig = field(default_factory=lambda: diffusion_refine_config())  # the chain from samples to
     # trajectories, by default with the time-optimal timing of the accepted candidate (`diffusion_refine_config`);
     # its `profile_scales` are replaced by the checkpoint's own normalization when the planner is built

@@ -155,9 +155,11 @@ def register_cli(sub) -> None:
                         f"an endpoint is itself closer to, where it comes no closer than that endpoint (default {DEFAULT_CLEARANCE_M:g})")
     p.add_argument("--payload", type=float, help="override every task's payload_kg")
     p.add_argument("--candidates", type=int, help="diffusion: samples per batch (best-of-K)")
-    p.add_argument("--guidance-beta", type=float, help="diffusion: collision-guidance weight (default 0.05)")
+    p.add_argument("--guidance-beta", type=float, help="diffusion: collision-guidance weight of the denoising (default 0: off)")
     p.add_argument("--steps", type=int, help="diffusion: denoising steps of the best-of-K batches (default 5 DDIM, 25 DDPM; the first single-sample tries take 1 DDIM step)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="diffusion: each task's noise comes from this seed, the task's id and payload; "
+                        "OMPL's process seed is this + 1")
     p.add_argument("--record", help="folder for an MCAP recording of the results")
     p.add_argument("--out", required=True)
     p.set_defaults(func=_cmd_plan)
