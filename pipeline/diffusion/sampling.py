@@ -45,7 +45,7 @@ from pipeline.refine import RefineConfig, Refiner
 DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models"
 BATCH_NETWORKS = ("auto", "own", "first")  # SamplerConfig.batch_network
 ROLES = ("first", "batch", "own")  # what a denoising call samples for, each with its network, schedule and
-# conditioning (`DiffusionPlanner.roles`): the single-sample first tries, the guided best-of-K batches, and
+# conditioning (`DiffusionPlanner._role`): the single-sample first tries, the guided best-of-K batches, and
 # the batches of the planner's own network after those (`SamplerConfig.own_batches`)
 
 
@@ -205,8 +205,6 @@ class DiffusionPlanner(Planner):
         self.first_scheduler = make(**{**kw, "prediction_type": first_prediction,
                                        **self._starting_at(self.cfg.first_start_step, self.cfg.n_first_steps)})
         self.first_scheduler.set_timesteps(self.cfg.n_first_steps)
-        self.roles = {"first": (self.first_model, self.first_scheduler), "batch": (self.batch_model, self.scheduler),
-                      "own": (self.model, self.own_scheduler)}  # role -> (network, scheduler), `ROLES`
         self.dynamics = PayloadDynamics()
         self.torch_panda = TorchPanda(torch.float32)
         self._torch_dyn = None
@@ -303,12 +301,21 @@ class DiffusionPlanner(Planner):
         when the batches sample with another network."""
         return self.cfg.own_batches if self.batch_model is not self.model else 0
 
+    def _role(self, role: str):
+        """The network and the scheduler that `role` (`ROLES`) samples with: the first tries' network and
+        schedule, the batches' (`batch_network`), or the planner's own network and its schedule."""
+        if role == "first":
+            return self.first_model, self.first_scheduler
+        if role == "batch":
+            return self.batch_model, self.scheduler
+        if role == "own":
+            return self.model, self.own_scheduler
+        raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+
     def _net(self, k: int, role: str = "batch"):
         """The network of `role` (`ROLES`) for batches of k: the module itself, or its frozen TorchScript
         trace (built once per network and batch size, outside any timed planning when `prepare` ran)."""
-        if role not in self.roles:
-            raise ValueError(f"role must be one of {ROLES}, got {role!r}")
-        model = self.roles[role][0]
+        model = self._role(role)[0]
         if not self.cfg.jit:
             return model
         key = (model is not self.model, k)  # one trace per network and batch size, shared where both are one
@@ -352,7 +359,8 @@ class DiffusionPlanner(Planner):
         boxes = list(task.obstacles)
         by_network: dict[int, np.ndarray] = {}
         vectors = {}
-        for role, (network, _) in self.roles.items():
+        for role in ROLES:
+            network = self._role(role)[0]
             if id(network) not in by_network:
                 by_network[id(network)] = planning_conditioning(network, self.norm, code, task.start, task.goal, boxes)
             vectors[role] = by_network[id(network)]
@@ -363,15 +371,14 @@ class DiffusionPlanner(Planner):
                  conditioning: tuple | None = None) -> np.ndarray:
         """k samples (k, N, C) unnormalized, drawn with the network, schedule and conditioning of `role`
         (`ROLES`); `conditioning`: `_conditioning(task)` when the caller has it."""
-        if role not in self.roles:
-            raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+        _, scheduler = self._role(role)  # checks `role` before any work
         ends, vectors = conditioning or self._conditioning(task)
         cond = torch.from_numpy(np.repeat(vectors[role][None], k, axis=0))  # a stride-0 batch costs the frozen network 0.3 ms a pass
         x = torch.randn((k, self.n, self.mcfg.channels), generator=self.generator)
         x = self._inpaint(x, ends)
         guided = guide and self.cfg.guidance_beta > 0 and len(task.obstacles) > 0  # no boxes, nothing to avoid
         boxes = boxes_tensor(list(task.obstacles)) if guided else None
-        net, scheduler = self._net(k, role), self.roles[role][1]
+        net = self._net(k, role)
         clipped_x0 = role == "first" and self._first_step_is_clipped_x0
         for ts in scheduler.timesteps:
             with _mkldnn(self.cfg.mkldnn):
