@@ -141,3 +141,21 @@ def test_endpoint_payload_check_matches_static_capacity():
             assert fails == (cap < m), (task.id, m, cap)
             failed += fails
     assert 40 <= failed < 120
+
+
+def test_prepare_builds_what_the_checks_load_on_first_use():
+    """`Planner.prepare` (every method's) builds the clearance model (covering spheres, about a second)
+    and runs the time-optimal timing and its SPEC 6 / 8 checks once, so that no timed plan pays them;
+    the warm-up task itself is timed within the limits."""
+    from pipeline.core import clearance
+    from pipeline.planners.base import _WARM_UP_TASK, Planner
+
+    clearance.clearance_model.cache_clear()
+    Planner().prepare()
+    assert clearance.clearance_model.cache_info().currsize == 1
+    from pipeline.core.dynamics import PayloadDynamics
+    from pipeline.refine.time_optimal import time_optimal_trajectory
+
+    traj = time_optimal_trajectory(_WARM_UP_TASK, np.linspace(_WARM_UP_TASK.start, _WARM_UP_TASK.goal, 4),
+                                   PayloadDynamics())
+    assert traj is not None and Validator().check(_WARM_UP_TASK, traj.t, traj.q, traj.qd, traj.qdd).valid

@@ -597,6 +597,31 @@ def test_a_task_plans_the_same_alone_or_after_other_tasks():
     assert len(seeds) == 4 and task_seed(0, tasks[2]) == task_seed(0, dataclasses.replace(tasks[2]))
 
 
+def test_no_candidate_is_judged_after_the_deadline():
+    """The first try is judged whatever the deadline; after it, no candidate whose acceptance would start
+    past the deadline is judged, so a plan ends about one acceptance after its deadline, not after the
+    rest of the batch the deadline fell in (here every acceptance takes 20 ms and refuses)."""
+    from pipeline.core.tasks import load_tasks
+
+    task = load_tasks(EVAL_TASKS)[0].with_payload(3.0)
+    planner = DiffusionPlanner(SHIPPED, "one-hot", SamplerConfig())
+    planner.prepare()
+    starts = []
+
+    def refuse(task, candidate, clearance_m):
+        starts.append(time.perf_counter())
+        time.sleep(0.02)
+        return "refused"
+
+    planner.refiner.accept = refuse
+    assert planner.plan(task, time.perf_counter() - 1.0).trajectory is None and len(starts) == 1
+    starts.clear()
+    deadline = time.perf_counter() + 0.3
+    outcome = planner.plan(task, deadline)
+    assert outcome.trajectory is None and len(starts) > planner.cfg.first_tries  # batches were judged
+    assert max(starts) < deadline
+
+
 def test_paths_past_a_position_limit_are_clipped_and_derived_again(overfit):
     """Samples whose projected positions leave the joint range (here joint 4 pushed above its upper
     limit mid-path) come back inside it, still consistent (SPEC 6.4 holds after the time scaling)."""

@@ -288,6 +288,7 @@ class DiffusionPlanner(Planner):
         self._nets.clear()
 
     def prepare(self) -> None:
+        super().prepare()
         torch.set_num_threads(1)  # one intra-op thread: latency is per-op overhead, and it never oversubscribes
         if self.cfg.first_batch:
             self._net(self.cfg.first_batch, "first")
@@ -327,7 +328,10 @@ class DiffusionPlanner(Planner):
             try:
                 with torch.no_grad(), warnings.catch_warnings():
                     warnings.simplefilter("ignore", DeprecationWarning)
-                    self._nets[key] = torch.jit.freeze(torch.jit.trace(model.eval(), example, check_trace=False))
+                    traced = torch.jit.freeze(torch.jit.trace(model.eval(), example, check_trace=False))
+                    for _ in range(2):  # the profiling executor optimizes the graph on its first runs (90 ms)
+                        traced(*example)
+                self._nets[key] = traced
             except Exception as exc:  # noqa: BLE001 - any tracing failure leaves the exact eager module
                 warnings.warn(f"TorchScript tracing failed ({type(exc).__name__}: {exc}); running the network eager")
                 self._nets[key] = model
@@ -450,6 +454,8 @@ class DiffusionPlanner(Planner):
             candidates = self.refiner.refine(task, raw[..., :7], raw[..., 7:14], raw[..., 14:21],
                                              sampled_durations(raw), avoid_until=avoid_until)
             for candidate in candidates:
+                if batch and time.perf_counter() >= deadline:  # the first try is always judged; no batch after
+                    break  # the deadline starts, nor does a candidate of one the deadline falls in
                 tried += 1
                 accepted = (candidate if isinstance(candidate, str)
                             else self.refiner.accept(task, candidate, self.clearance_m))

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.core.clearance import DEFAULT_CLEARANCE_M, ROUNDING_M, keeps_clearance, min_clearance
+from pipeline.core.scene import Box
 from pipeline.core.tasks import Task
 from pipeline.core.validity import Validator, Verdict
 
@@ -49,7 +50,29 @@ class Planner:
         raise NotImplementedError
 
     def prepare(self) -> None:
-        """Load models, warm caches: called once before timing starts."""
+        """Load models, warm caches: called once before timing starts (`warm_up_checks`)."""
+        warm_up_checks()
+
+
+# a small, feasible rest-to-rest task: a 0.2 rad turn of joint 1 from the ready pose, one box far away
+_WARM_UP_START = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+_WARM_UP_TASK = Task("warm-up", _WARM_UP_START, _WARM_UP_START + np.array([0.2, 0, 0, 0, 0, 0, 0]), 3.0,
+                     [Box((0.5, 0.5, 0.05), (0.05, 0.05, 0.05))])
+
+
+def warm_up_checks() -> None:
+    """Build, outside any timed plan, what the checks build on first use in a process: the clearance
+    model's covering spheres, SciPy's splines (imported by the time-optimal timing), the validator's and
+    the 1 kHz check's collision and dynamics data. A planner's first task otherwise pays them inside
+    its plan time (`supernominal plan` on three tabletop tasks: 1.25 s for the first, 25-60 ms for the
+    next two). Runs the time-optimal timing (SPEC 6 and 8 checks included) and the clearance check on
+    one small task; the memos it fills hold only that task's states."""
+    from pipeline.core.dynamics import PayloadDynamics
+    from pipeline.refine.time_optimal import time_optimal_trajectory
+
+    task = _WARM_UP_TASK
+    traj = time_optimal_trajectory(task, np.linspace(task.start, task.goal, 4), PayloadDynamics())
+    keeps_clearance(task.obstacles, traj.q if traj is not None else np.array([task.start, task.goal]))
 
 
 def run_task(planner: Planner, task: Task, validator: Validator) -> dict:
