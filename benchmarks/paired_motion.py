@@ -45,32 +45,39 @@ def straight_deviation(q) -> float:
     return float(np.max(np.linalg.norm(q - (q[0] + lam[:, None] * d), axis=1)))
 
 
-def paired_ratios(rows_a: list[dict], rows_b: list[dict]) -> dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Per payload, over the pairs both solve: duration ratio A / B, path-length ratio A / B, and
-    whether both paths are the straight segment between the endpoints."""
+def paired_rows(rows_a: list[dict], rows_b: list[dict]) -> dict[float, dict[str, np.ndarray]]:
+    """Per payload, over the pairs both solve: each method's durations and path lengths, and whether both
+    paths are the straight segment between the endpoints."""
     from pipeline.metrics import row_stats
 
     sa, sb = row_stats(rows_a), row_stats(rows_b)
     index_b = {k: i for i, k in enumerate(sb.keys) if sb.success[i]}
-    out: dict[float, tuple[list, list, list]] = {}
+    out: dict[float, dict[str, list]] = {}
     for i, key in enumerate(sa.keys):
         j = index_b.get(key)
         if sa.success[i] and j is not None:
-            d, length, straight = out.setdefault(float(key[1]), ([], [], []))
-            d.append(sa.duration_s[i] / sb.duration_s[j])
-            length.append(sa.path_length_rad[i] / sb.path_length_rad[j])
-            straight.append(max(straight_deviation(rows_a[i]["q"]), straight_deviation(rows_b[j]["q"])) <= STRAIGHT_RAD)
-    return {m: tuple(np.array(x) for x in v) for m, v in sorted(out.items())}
+            pair = out.setdefault(float(key[1]), {n: [] for n in ("duration_a", "duration_b", "length_a", "length_b",
+                                                               "straight")})
+            pair["duration_a"].append(sa.duration_s[i])
+            pair["duration_b"].append(sb.duration_s[j])
+            pair["length_a"].append(sa.path_length_rad[i])
+            pair["length_b"].append(sb.path_length_rad[j])
+            pair["straight"].append(max(straight_deviation(rows_a[i]["q"]),
+                                        straight_deviation(rows_b[j]["q"])) <= STRAIGHT_RAD)
+    return {m: {n: np.array(v) for n, v in pair.items()} for m, pair in sorted(out.items())}
 
 
-def split_summary(duration: np.ndarray, length: np.ndarray, straight: np.ndarray, alike: float,
-                  medians: tuple[float, float]) -> dict:
+def split_summary(pair: dict[str, np.ndarray], alike: float) -> dict:
+    duration = pair["duration_a"] / pair["duration_b"]
+    length = pair["length_a"] / pair["length_b"]
+    straight = pair["straight"]
     same = np.abs(length - 1.0) <= alike
+    of_medians = float(np.median(pair["duration_a"]) / np.median(pair["duration_b"]))
 
     def med(x):
         return round(float(np.median(x)), 4) if len(x) else None
 
-    return {"both_solved": int(len(duration)), "duration_ratio_of_medians": round(medians[0] / medians[1], 4),
+    return {"both_solved": int(len(duration)), "duration_ratio_of_medians": round(of_medians, 4),
             "duration_ratio_quantiles": {f"q{int(100 * q)}": round(float(np.quantile(duration, q)), 4)
                                          for q in QUANTILES},
             "alike_share": round(float(same.mean()), 4), "alike_duration_ratio_median": med(duration[same]),
@@ -97,16 +104,7 @@ def main(argv=None) -> int:
     if not 0 <= args.alike < 1:
         ap.error(f"--alike must be in [0, 1), got {args.alike}")
     rows_a, rows_b = (read_rows(p) for p in paths)
-    from pipeline.metrics import row_stats
-
-    sa, sb = row_stats(rows_a), row_stats(rows_b)
-    both = {k for i, k in enumerate(sa.keys) if sa.success[i]} & {k for i, k in enumerate(sb.keys) if sb.success[i]}
-    payloads = {}
-    for m, (duration, length, straight) in paired_ratios(rows_a, rows_b).items():
-        da = [sa.duration_s[i] for i, k in enumerate(sa.keys) if k in both and k[1] == m]
-        db = [sb.duration_s[i] for i, k in enumerate(sb.keys) if k in both and k[1] == m]
-        payloads[f"{m:g}kg"] = split_summary(duration, length, straight, args.alike,
-                                                   (np.median(da), np.median(db)))
+    payloads = {f"{m:g}kg": split_summary(pair, args.alike) for m, pair in paired_rows(rows_a, rows_b).items()}
     report = {**provenance("paired_motion.py", argv), "tables": str(tables), "method": args.method,
               "reference": args.reference, "alike": args.alike, "payloads": payloads}
     print(f"{args.method} / {args.reference}, duration ratios over the pairs both solve (alike: path lengths "
