@@ -22,8 +22,10 @@ repro: $(STAMP)
 repro-paper: $(STAMP)
 	. $(VENV)/bin/activate && sh profiles/paper.sh
 
+# the suite on TEST_WORKERS processes, one test file per process at a time (module fixtures built once)
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile tests
 
 bench: $(STAMP)
 	$(PY) benchmarks/datagen.py
