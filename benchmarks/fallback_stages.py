@@ -1,0 +1,85 @@
+"""Where the fallback method's successes come from, read from evaluation tables.
+
+    python benchmarks/fallback_stages.py data/mbm/small/diffusion-ddim+ompl-refine__one-hot.parquet \
+        --reference data/mbm/small/toppra-torque.parquet --alone data/mbm/small/diffusion-ddim__one-hot.parquet
+
+Per payload: the fallback method's successes, split by the planner that returned them (the rows'
+`info.stage`), and its median plan time over them; the reference method's successes and median plan
+time over them; and how many of the diffusion planner's own successes (`--alone`, planned with the whole
+budget) took longer than the handoff (`--share` of the budget, the fallback's default), that is, would
+have been left to the fallback. Prints JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline.planners.fallback import DEFAULT_DIFFUSION_SHARE  # noqa: E402
+
+
+def _rows(path: str) -> list[dict]:
+    table = pq.read_table(path, columns=[c for c in ("payload_kg", "success", "plan_time_s", "info")
+                                         if c in pq.read_schema(path).names])
+    return table.to_pylist()
+
+
+def _info(row: dict) -> dict:
+    info = row.get("info") or {}
+    return json.loads(info) if isinstance(info, str) else info
+
+
+def _median(values: list[float]) -> float | None:
+    return round(float(np.median(values)), 3) if values else None
+
+
+def stage_split(fallback: list[dict], reference: list[dict] | None, alone: list[dict] | None,
+                handoff_s: float) -> dict:
+    out = {}
+    for payload in sorted({float(r["payload_kg"]) for r in fallback}):
+        won = [r for r in fallback if float(r["payload_kg"]) == payload and r["success"]]
+        stages: dict[str, int] = {}
+        for r in won:
+            stage = _info(r).get("stage") or "?"
+            stages[stage] = stages.get(stage, 0) + 1
+        entry = {"tasks": sum(float(r["payload_kg"]) == payload for r in fallback), "success": len(won),
+                 "by_stage": dict(sorted(stages.items())),
+                 "plan_time_success_median_s": _median([r["plan_time_s"] for r in won])}
+        if reference is not None:
+            ref = [r for r in reference if float(r["payload_kg"]) == payload and r["success"]]
+            entry["reference"] = {"success": len(ref), "plan_time_success_median_s": _median([r["plan_time_s"] for r in ref])}
+        if alone is not None:
+            own = [r for r in alone if float(r["payload_kg"]) == payload and r["success"]]
+            entry["alone"] = {"success": len(own), "after_handoff": sum(r["plan_time_s"] > handoff_s for r in own)}
+        out[f"{payload:g}kg"] = entry
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("fallback", help="evaluation table of the fallback method")
+    ap.add_argument("--reference", help="evaluation table of a reference method of the same run")
+    ap.add_argument("--alone", help="evaluation table of the diffusion method alone, same run")
+    ap.add_argument("--budget", type=float, default=2.0, help="the run's budget per task, s (default 2)")
+    ap.add_argument("--share", type=float, default=DEFAULT_DIFFUSION_SHARE,
+                    help=f"the fallback's diffusion share of the budget (default {DEFAULT_DIFFUSION_SHARE})")
+    args = ap.parse_args(argv)
+    for path in filter(None, (args.fallback, args.reference, args.alone)):
+        if not Path(path).is_file():
+            print(f"error: no evaluation table at {path}", file=sys.stderr)
+            return 2
+    split = stage_split(_rows(args.fallback), _rows(args.reference) if args.reference else None,
+                        _rows(args.alone) if args.alone else None, args.share * args.budget)
+    print(json.dumps(split, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
