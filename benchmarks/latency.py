@@ -14,7 +14,9 @@ before their time scaling, oneDNN convolutions, first tries through the checkpoi
 instead of its -x0 sibling, and the same pipeline around randomly initialized networks (what the
 networks add). The planners run one after the other over all tasks, or with --interleave side by
 side, task by task (each keeps its own random stream). torch runs with one intra-op thread. Prints a JSON report (median / p90 / mean ms and
-success, and the median over the solved tasks) and writes it to --out.
+success, the median plan time, duration, joint-space path length and plan + execute time over the solved
+tasks, and the same four over the tasks that the default and toppra-torque both solve) and writes it
+to --out.
 """
 
 from __future__ import annotations
@@ -28,16 +30,23 @@ from _report import provenance  # benchmarks/_report.py, beside this script
 
 
 def summary(rows) -> dict:
+    """Plan time over every attempt and over the successes, and the motion it gave: median duration
+    (`t[-1]`), joint-space path length and plan + execute time over the successes (`pipeline.metrics`)."""
+    from pipeline.metrics import motion_summary
+
     ms = np.array([r["plan_time_s"] for r in rows]) * 1e3
     ok = np.array([r["success"] for r in rows], dtype=bool)
+    motion = motion_summary(rows)
     return {"median_ms": round(float(np.median(ms)), 2), "p90_ms": round(float(np.percentile(ms, 90)), 2),
             "mean_ms": round(float(ms.mean()), 2), "success_rate": round(float(ok.mean()), 4),
             # over the tasks it solved: at 9 kg most tasks are endpoint rejections, which set the median above
-            "median_success_ms": round(float(np.median(ms[ok])), 2) if ok.any() else None}
+            "median_success_ms": round(float(np.median(ms[ok])), 2) if ok.any() else None,
+            **{k: motion[k] for k in ("duration_success_median_s", "path_length_success_median_rad",
+                                      "plan_execute_success_median_s")}}
 
 
 def measure(planners: dict, tasks, validator, interleave: bool = False) -> dict:
-    """Every planner on every task, after three untimed warm-up tasks each (allocations, lazy imports,
+    """The rows of every planner on every task, after three untimed warm-up tasks each (allocations, lazy imports,
     TorchScript's profiling runs; at 9 kg the first task fails at its endpoints before any sampling):
     one planner after the other over all tasks (each plans back to back, its code and data in the
     caches), or with `interleave` side by side (`pipeline.planners.plan_side_by_side`: all planners on
@@ -56,7 +65,7 @@ def measure(planners: dict, tasks, validator, interleave: bool = False) -> dict:
             for task in tasks[:3]:
                 run_task(planner, task, validator)
             rows[name] = [run_task(planner, t, validator) for t in tasks]
-    return {name: summary(r) for name, r in rows.items()}
+    return rows
 
 
 UNTRAINED = "untrained networks (weights N(0, 0.05^2)), same pipeline"
@@ -81,6 +90,7 @@ def main(argv: list[str] | None = None) -> None:
     from dataclasses import replace
 
     from pipeline.diffusion.sampling import DiffusionPlanner, SamplerConfig, diffusion_refine_config
+    from pipeline.metrics import paired
     from pipeline.plan import seed_process
     from pipeline.planners.classical import ToppraTorque
 
@@ -125,13 +135,17 @@ def main(argv: list[str] | None = None) -> None:
             if name == UNTRAINED:  # as benchmarks/first_try.py --untrained
                 planners[name].randomize_weights(seed=0)
         planners["toppra-torque"] = ToppraTorque(time_budget_s=args.budget)
-        res = measure(planners, tasks, validator, args.interleave)
+        rows = measure(planners, tasks, validator, args.interleave)
+        res = {name: summary(r) for name, r in rows.items()}
         for name, r in res.items():
             print(f"{payload:g} kg", name, r, flush=True)
         res["diffusion_over_toppra_median"] = round(res[default]["median_ms"] / res["toppra-torque"]["median_ms"], 3)
         if res[default]["median_success_ms"] and res["toppra-torque"]["median_success_ms"]:
             res["diffusion_over_toppra_median_success"] = round(
                 res[default]["median_success_ms"] / res["toppra-torque"]["median_success_ms"], 3)
+        # over the tasks both solve: plan time, duration, path length and plan + execute, each method's
+        # median and the ratio of medians default / toppra-torque
+        res["diffusion_vs_toppra_both_solved"] = paired(rows[default], rows["toppra-torque"])
         report["payloads"][f"{payload:g}"] = res
     print(json.dumps(report, indent=1))
     if args.out:

@@ -782,6 +782,7 @@ stages:
       - models/one-hot-x0.pt
       - benchmarks/latency.py
       - benchmarks/_report.py
+      - pipeline/metrics.py
       - pipeline/plan.py
       - pipeline/record.py
       - pipeline/shards.py
