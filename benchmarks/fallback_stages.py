@@ -20,43 +20,40 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from pipeline.planners.fallback import DEFAULT_DIFFUSION_SHARE  # noqa: E402
+from pipeline.planners.fallback import DEFAULT_DIFFUSION_SHARE
 
 
-def _rows(path: str) -> list[dict]:
-    table = pq.read_table(path, columns=[c for c in ("payload_kg", "success", "plan_time_s", "info")
-                                         if c in pq.read_schema(path).names])
-    return table.to_pylist()
-
-
-def _info(row: dict) -> dict:
-    info = row.get("info") or {}
-    return json.loads(info) if isinstance(info, str) else info
+def _rows_by_payload(path: str) -> dict[float, list[dict]]:
+    """The table's rows (payload, success, plan time, `info` decoded from its JSON), per payload."""
+    names = pq.read_schema(path).names
+    table = pq.read_table(path, columns=[c for c in ("payload_kg", "success", "plan_time_s", "info") if c in names])
+    out: dict[float, list[dict]] = {}
+    for row in table.to_pylist():
+        row["info"] = json.loads(row.get("info") or "{}")
+        out.setdefault(float(row["payload_kg"]), []).append(row)
+    return out
 
 
 def _median(values: list[float]) -> float | None:
     return round(float(np.median(values)), 3) if values else None
 
 
-def stage_split(fallback: list[dict], reference: list[dict] | None, alone: list[dict] | None,
-                handoff_s: float) -> dict:
+def stage_split(fallback: dict[float, list[dict]], reference: dict[float, list[dict]] | None,
+                alone: dict[float, list[dict]] | None, handoff_s: float) -> dict:
     out = {}
-    for payload in sorted({float(r["payload_kg"]) for r in fallback}):
-        won = [r for r in fallback if float(r["payload_kg"]) == payload and r["success"]]
+    for payload, rows in sorted(fallback.items()):
+        won = [r for r in rows if r["success"]]
         stages: dict[str, int] = {}
         for r in won:
-            stage = _info(r).get("stage") or "?"
+            stage = r["info"].get("stage") or "?"
             stages[stage] = stages.get(stage, 0) + 1
-        entry = {"tasks": sum(float(r["payload_kg"]) == payload for r in fallback), "success": len(won),
-                 "by_stage": dict(sorted(stages.items())),
+        entry = {"tasks": len(rows), "success": len(won), "by_stage": dict(sorted(stages.items())),
                  "plan_time_success_median_s": _median([r["plan_time_s"] for r in won])}
         if reference is not None:
-            ref = [r for r in reference if float(r["payload_kg"]) == payload and r["success"]]
+            ref = [r for r in reference.get(payload, []) if r["success"]]
             entry["reference"] = {"success": len(ref), "plan_time_success_median_s": _median([r["plan_time_s"] for r in ref])}
         if alone is not None:
-            own = [r for r in alone if float(r["payload_kg"]) == payload and r["success"]]
+            own = [r for r in alone.get(payload, []) if r["success"]]
             entry["alone"] = {"success": len(own), "after_handoff": sum(r["plan_time_s"] > handoff_s for r in own)}
         out[f"{payload:g}kg"] = entry
     return out
@@ -75,8 +72,9 @@ def main(argv: list[str] | None = None) -> int:
         if not Path(path).is_file():
             print(f"error: no evaluation table at {path}", file=sys.stderr)
             return 2
-    split = stage_split(_rows(args.fallback), _rows(args.reference) if args.reference else None,
-                        _rows(args.alone) if args.alone else None, args.share * args.budget)
+    split = stage_split(_rows_by_payload(args.fallback),
+                        _rows_by_payload(args.reference) if args.reference else None,
+                        _rows_by_payload(args.alone) if args.alone else None, args.share * args.budget)
     print(json.dumps(split, indent=1))
     return 0
 

@@ -27,3 +27,22 @@ def dataset_rows(path, columns: tuple[str, ...]):
         row["t"] = np.array(table.column("t")[i].as_py())
         row["q"], row["qd"], row["qdd"] = (read_matrix(table.column(c), i) for c in ("q", "qd", "qdd"))
         yield row
+
+
+def benchmark_module(name: str):
+    """The script `benchmarks/<name>.py` imported as a module (registered as `name` in sys.modules), with
+    `benchmarks/` on the path while it loads, for the scripts that import `_report` from beside them."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    folder = str(Path(__file__).resolve().parents[1] / "benchmarks")
+    sys.path.insert(0, folder)
+    try:
+        spec = importlib.util.spec_from_file_location(name, f"{folder}/{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+        return module
+    finally:
+        sys.path.remove(folder)

@@ -3,24 +3,8 @@ motion statistics (duration, joint-space path length, plan + execute) over the s
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
-
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
-
-
-def _latency():
-    sys.path.insert(0, str(BENCHMARKS))  # the script imports `_report` from beside it
-    try:
-        spec = importlib.util.spec_from_file_location("latency_benchmark", BENCHMARKS / "latency.py")
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        return module
-    finally:
-        sys.path.remove(str(BENCHMARKS))
+from _helpers import benchmark_module
 
 
 def _row(task: str, success: bool, plan_s: float, duration_s: float = 0.0, length_rad: float = 0.0) -> dict:
@@ -31,7 +15,7 @@ def _row(task: str, success: bool, plan_s: float, duration_s: float = 0.0, lengt
 
 
 def test_motion_statistics_are_over_successes_and_plan_time_over_every_attempt():
-    latency = _latency()
+    latency = benchmark_module("latency")
     rows = [_row("a", True, 0.010, 1.0, 2.0), _row("b", True, 0.030, 3.0, 4.0), _row("c", True, 0.020, 2.0, 3.0),
             _row("d", False, 2.0)]
     s = latency.summary(rows)

@@ -4,26 +4,18 @@ naming the file and the key."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from _helpers import benchmark_module
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "results_table.py"
 
 
-def _module():
-    spec = importlib.util.spec_from_file_location("results_table", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["results_table"] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-rt = _module()
+rt = benchmark_module("results_table")
 
 HEADLINE = {"benchmark": {
     # Written in an order other than the table's, with a method the default list leaves out.
