@@ -274,8 +274,9 @@ evaluate_mbm_collision_seed7:
   metrics: reports/mbm-collision-seed7/metrics.json
   seed: 7
 
-# The paper profile of the same: 682 tasks (bookshelf_small, box, cage, table_pick at 3 / 5 / 7 kg).
-#   supernominal evaluate --section evaluate_mbm_full
+# The paper profile of the same: 682 tasks (bookshelf_small, box, cage, table_pick at 3 / 5 / 7 kg), the
+# methods of evaluate_mbm but its three inference ablations, side by side.
+#   supernominal evaluate --section evaluate_mbm_full       (about an hour with two workers)
 evaluate_mbm_full:
   tasks: ../shared/benchmarks/mbm/mbm-dev.json
   out: data/mbm/full
@@ -283,10 +284,11 @@ evaluate_mbm_full:
   metrics: reports/mbm-full/metrics.json
   models: models
   methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@blind, diffusion-ddim/one-hot@random,
-            toppra-torque, toppra-torque-jerk, ompl-refine, plan-filter, diffusion-ddim+ompl-refine/one-hot]
+            toppra-torque, toppra-torque-jerk, ompl-refine, diffusion-ddim+ompl-refine/one-hot]
   reference: diffusion-ddim/one-hot
   budget_s: 2.0
   candidates: 8
-  workers: 1
+  workers: 2
+  chunk_tasks: 20
   seed: 2025
   record_tasks: 0

@@ -612,6 +612,51 @@ stages:
       - reports/mbm/success.png:
           cache: false
 
+  # the paper profile: the full task file (682 tasks), the same methods but the inference ablations
+  evaluate_mbm_full:
+    wdir: ..
+    cmd: supernominal evaluate --params params.yaml --section evaluate_mbm_full
+    deps:
+      - ../shared/benchmarks/mbm/mbm-dev.json
+      - models/numeric.pt
+      - models/numeric-x0.pt
+      - models/one-hot.pt
+      - models/one-hot-x0.pt
+      - models/less-than.pt
+      - models/less-than-x0.pt
+      - models/supported-range.pt
+      - models/supported-range-x0.pt
+      - models/one-hot-scene.pt
+      - models/one-hot-scene-x0.pt
+      - pipeline/evaluate.py
+      - pipeline/mbm.py
+      - pipeline/metrics.py
+      - pipeline/params.py
+      - pipeline/plan.py
+      - pipeline/record.py
+      - pipeline/report.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/data/executor.py
+      - pipeline/data/scenes.py
+    params:
+      - evaluate_mbm_full
+    outs:
+      - data/mbm/full
+      - reports/mbm-full/REPORT.md:
+          cache: false
+    metrics:
+      - reports/mbm-full/metrics.json:
+          cache: false
+    plots:
+      - reports/mbm-full/success.png:
+          cache: false
+
   # the same tasks: the scene models of data/mix and of data/mix-15k, random weights and toppra-torque
   evaluate_mbm_15k:
     wdir: ..
