@@ -22,6 +22,8 @@ vars:
 # Each stage's code deps are exactly the project modules its command imports (folders where it
 # imports all of one): tests/test_dvc_stages.py walks the imports and fails on a module missing or
 # one listed that the command never runs, so a change to the planners does not retrain a model.
+# Stages with the same deps share one list: a YAML anchor (`deps: &name`) on the first, an alias
+# (`deps: *name`) on the others.
 stages:
   ship_data:
     frozen: true
@@ -68,7 +70,7 @@ stages:
   scene_mix_data:
     wdir: ..
     cmd: supernominal datagen --params profiles/scene-mix.yaml --out data/mix --report reports/data/mix
-    deps:
+    deps: &mix_data_deps
       - profiles/scene-mix.yaml
       - pipeline/cli.py
       - pipeline/params.py
@@ -171,7 +173,7 @@ stages:
     cmd: >-
       supernominal train --encoding one-hot --data data/mix --params params.yaml --section train_scene
       --out models/one-hot-scene.pt --loss-csv reports/train/scene-one-hot.csv
-    deps:
+    deps: &scene_training_deps
       - data/mix
       - pipeline/params.py
       - pipeline/shards.py
@@ -203,24 +205,7 @@ stages:
     cmd: >-
       supernominal train --encoding one-hot --data data/mix --params params.yaml --section train_scene_x0
       --out models/one-hot-scene-x0.pt --loss-csv reports/train/scene-one-hot-x0.csv
-    deps:
-      - data/mix
-      - pipeline/params.py
-      - pipeline/shards.py
-      - pipeline/task_sampler.py
-      - pipeline/train.py
-      - pipeline/core/dynamics.py
-      - pipeline/core/ik.py
-      - pipeline/core/robot.py
-      - pipeline/core/scene.py
-      - pipeline/core/spheres.py
-      - pipeline/core/tasks.py
-      - pipeline/data/scenes.py
-      - pipeline/diffusion/checkpoint.py
-      - pipeline/diffusion/conditioning.py
-      - pipeline/diffusion/data.py
-      - pipeline/diffusion/encodings.py
-      - pipeline/diffusion/model.py
+    deps: *scene_training_deps
     params:
       - train_scene_x0
     outs:
@@ -236,29 +221,7 @@ stages:
     frozen: true
     wdir: ..
     cmd: supernominal datagen --params profiles/scene-mix.yaml --n 15000 --out data/mix-15k --report reports/data/mix-15k
-    deps:
-      - profiles/scene-mix.yaml
-      - pipeline/cli.py
-      - pipeline/params.py
-      - pipeline/plan.py
-      - pipeline/shards.py
-      - pipeline/task_sampler.py
-      - pipeline/timeparam.py
-      - pipeline/core/clearance.py
-      - pipeline/core/dynamics.py
-      - pipeline/core/execution.py
-      - pipeline/core/ik.py
-      - pipeline/core/retime.py
-      - pipeline/core/robot.py
-      - pipeline/core/scene.py
-      - pipeline/core/spheres.py
-      - pipeline/core/tasks.py
-      - pipeline/core/validity.py
-      - pipeline/data/dataset.py
-      - pipeline/data/executor.py
-      - pipeline/data/generate.py
-      - pipeline/data/scenes.py
-      - pipeline/data/stages.py
+    deps: *mix_data_deps
     outs:
       - data/mix-15k
     metrics:
@@ -271,7 +234,7 @@ stages:
     cmd: >-
       supernominal train --encoding one-hot --data data/mix-15k --params params.yaml --section train_scene
       --out models/mix-15k/one-hot-scene.pt --loss-csv reports/train/scene-one-hot-15k.csv
-    deps:
+    deps: &scene_15k_training_deps
       - data/mix-15k
       - pipeline/params.py
       - pipeline/shards.py
@@ -303,24 +266,7 @@ stages:
     cmd: >-
       supernominal train --encoding one-hot --data data/mix-15k --params params.yaml --section train_scene_x0
       --out models/mix-15k/one-hot-scene-x0.pt --loss-csv reports/train/scene-one-hot-15k-x0.csv
-    deps:
-      - data/mix-15k
-      - pipeline/params.py
-      - pipeline/shards.py
-      - pipeline/task_sampler.py
-      - pipeline/train.py
-      - pipeline/core/dynamics.py
-      - pipeline/core/ik.py
-      - pipeline/core/robot.py
-      - pipeline/core/scene.py
-      - pipeline/core/spheres.py
-      - pipeline/core/tasks.py
-      - pipeline/data/scenes.py
-      - pipeline/diffusion/checkpoint.py
-      - pipeline/diffusion/conditioning.py
-      - pipeline/diffusion/data.py
-      - pipeline/diffusion/encodings.py
-      - pipeline/diffusion/model.py
+    deps: *scene_15k_training_deps
     params:
       - train_scene_x0
     outs:
@@ -335,24 +281,7 @@ stages:
     cmd: >-
       supernominal train --encoding one-hot --data data/mix --params params.yaml --section train_scene_collision
       --out models/collision/one-hot-scene.pt --loss-csv reports/train/scene-one-hot-collision.csv
-    deps:
-      - data/mix
-      - pipeline/params.py
-      - pipeline/shards.py
-      - pipeline/task_sampler.py
-      - pipeline/train.py
-      - pipeline/core/dynamics.py
-      - pipeline/core/ik.py
-      - pipeline/core/robot.py
-      - pipeline/core/scene.py
-      - pipeline/core/spheres.py
-      - pipeline/core/tasks.py
-      - pipeline/data/scenes.py
-      - pipeline/diffusion/checkpoint.py
-      - pipeline/diffusion/conditioning.py
-      - pipeline/diffusion/data.py
-      - pipeline/diffusion/encodings.py
-      - pipeline/diffusion/model.py
+    deps: *scene_training_deps
     params:
       - train_scene_collision
     outs:
@@ -366,24 +295,7 @@ stages:
     cmd: >-
       supernominal train --encoding one-hot --data data/mix --params params.yaml --section train_scene_collision_x0
       --out models/collision/one-hot-scene-x0.pt --loss-csv reports/train/scene-one-hot-collision-x0.csv
-    deps:
-      - data/mix
-      - pipeline/params.py
-      - pipeline/shards.py
-      - pipeline/task_sampler.py
-      - pipeline/train.py
-      - pipeline/core/dynamics.py
-      - pipeline/core/ik.py
-      - pipeline/core/robot.py
-      - pipeline/core/scene.py
-      - pipeline/core/spheres.py
-      - pipeline/core/tasks.py
-      - pipeline/data/scenes.py
-      - pipeline/diffusion/checkpoint.py
-      - pipeline/diffusion/conditioning.py
-      - pipeline/diffusion/data.py
-      - pipeline/diffusion/encodings.py
-      - pipeline/diffusion/model.py
+    deps: *scene_training_deps
     params:
       - train_scene_collision_x0
     outs:
@@ -423,7 +335,7 @@ stages:
     cmd: >-
       supernominal train --encoding one-hot --data data/mix-time-optimal --params params.yaml --section train_scene
       --out models/time-optimal/one-hot-scene.pt --loss-csv reports/train/scene-one-hot-time-optimal.csv
-    deps:
+    deps: &time_optimal_training_deps
       - data/mix-time-optimal
       - pipeline/params.py
       - pipeline/shards.py
@@ -455,24 +367,7 @@ stages:
     cmd: >-
       supernominal train --encoding one-hot --data data/mix-time-optimal --params params.yaml --section train_scene_x0
       --out models/time-optimal/one-hot-scene-x0.pt --loss-csv reports/train/scene-one-hot-time-optimal-x0.csv
-    deps:
-      - data/mix-time-optimal
-      - pipeline/params.py
-      - pipeline/shards.py
-      - pipeline/task_sampler.py
-      - pipeline/train.py
-      - pipeline/core/dynamics.py
-      - pipeline/core/ik.py
-      - pipeline/core/robot.py
-      - pipeline/core/scene.py
-      - pipeline/core/spheres.py
-      - pipeline/core/tasks.py
-      - pipeline/data/scenes.py
-      - pipeline/diffusion/checkpoint.py
-      - pipeline/diffusion/conditioning.py
-      - pipeline/diffusion/data.py
-      - pipeline/diffusion/encodings.py
-      - pipeline/diffusion/model.py
+    deps: *time_optimal_training_deps
     params:
       - train_scene_x0
     outs:
@@ -486,7 +381,7 @@ stages:
   evaluate_full:
     wdir: ..
     cmd: supernominal evaluate --params params.yaml --section evaluate_full
-    deps:  # the section reports no label support (training_data ""): no training data needed
+    deps: &tabletop_evaluation_deps  # the section reports no label support (training_data ""): no training data needed
       - models/numeric.pt
       - models/numeric-x0.pt
       - models/one-hot.pt
@@ -531,33 +426,7 @@ stages:
   evaluate_500:
     wdir: ..
     cmd: supernominal evaluate --params params.yaml --section evaluate_500
-    deps:  # as evaluate_full's
-      - models/numeric.pt
-      - models/numeric-x0.pt
-      - models/one-hot.pt
-      - models/one-hot-x0.pt
-      - models/less-than.pt
-      - models/less-than-x0.pt
-      - models/supported-range.pt
-      - models/supported-range-x0.pt
-      - models/one-hot-scene.pt
-      - models/one-hot-scene-x0.pt
-      - pipeline/evaluate.py
-      - pipeline/mbm.py
-      - pipeline/metrics.py
-      - pipeline/params.py
-      - pipeline/plan.py
-      - pipeline/record.py
-      - pipeline/report.py
-      - pipeline/shards.py
-      - pipeline/task_sampler.py
-      - pipeline/timeparam.py
-      - pipeline/core
-      - pipeline/diffusion
-      - pipeline/planners
-      - pipeline/refine
-      - pipeline/data/executor.py
-      - pipeline/data/scenes.py
+    deps: *tabletop_evaluation_deps
     params:
       - evaluate_500
     outs:
@@ -699,7 +568,7 @@ stages:
   evaluate_mbm_collision:
     wdir: ..
     cmd: supernominal evaluate --params params.yaml --section evaluate_mbm_collision
-    deps:
+    deps: &mbm_collision_deps
       - ../shared/benchmarks/mbm/mbm-dev-small.json
       - models/one-hot-scene.pt
       - models/one-hot-scene-x0.pt
@@ -737,28 +606,7 @@ stages:
   evaluate_mbm_collision_seed7:
     wdir: ..
     cmd: supernominal evaluate --params params.yaml --section evaluate_mbm_collision_seed7
-    deps:
-      - ../shared/benchmarks/mbm/mbm-dev-small.json
-      - models/one-hot-scene.pt
-      - models/one-hot-scene-x0.pt
-      - models/collision/one-hot-scene.pt
-      - models/collision/one-hot-scene-x0.pt
-      - pipeline/evaluate.py
-      - pipeline/mbm.py
-      - pipeline/metrics.py
-      - pipeline/params.py
-      - pipeline/plan.py
-      - pipeline/record.py
-      - pipeline/report.py
-      - pipeline/shards.py
-      - pipeline/task_sampler.py
-      - pipeline/timeparam.py
-      - pipeline/core
-      - pipeline/diffusion
-      - pipeline/planners
-      - pipeline/refine
-      - pipeline/data/executor.py
-      - pipeline/data/scenes.py
+    deps: *mbm_collision_deps
     params:
       - evaluate_mbm_collision_seed7
     outs:
@@ -911,7 +759,7 @@ stages:
       --also collision=models/collision/one-hot-scene.pt
       --variants default no-guidance-no-avoidance-no-escape random-weights random-weights-no-guidance-no-avoidance-no-escape
       --out reports/scene_collision_term.json
-    deps:
+    deps: &collision_term_deps
       - models/one-hot-scene.pt
       - models/one-hot-scene-x0.pt
       - models/collision/one-hot-scene.pt
@@ -942,24 +790,7 @@ stages:
       --also collision=models/collision/one-hot-scene.pt
       --variants no-guidance-no-avoidance-no-escape random-weights-no-guidance-no-avoidance-no-escape
       --out reports/scene_collision_term_samples.json
-    deps:
-      - models/one-hot-scene.pt
-      - models/one-hot-scene-x0.pt
-      - models/collision/one-hot-scene.pt
-      - models/collision/one-hot-scene-x0.pt
-      - benchmarks/scene_inference.py
-      - benchmarks/_report.py
-      - pipeline/metrics.py
-      - pipeline/plan.py
-      - pipeline/record.py
-      - pipeline/shards.py
-      - pipeline/task_sampler.py
-      - pipeline/timeparam.py
-      - pipeline/core
-      - pipeline/diffusion
-      - pipeline/planners
-      - pipeline/refine
-      - pipeline/data/scenes.py
+    deps: *collision_term_deps
     metrics:
       - reports/scene_collision_term_samples.json:
           cache: false
