@@ -8,9 +8,10 @@
 #
 # The default pipeline (`make repro`, the top-level dvc.yaml) is the quick one.
 #
-# Frozen (`frozen: true`): the stages that made the shipped models and the data they trained on. Those
-# datasets are in no DVC remote, and a regenerated dataset never has the recorded hash: its rows carry
-# the planners' wall-clock plan times. `dvc repro` therefore keeps the models in models/ (git files)
+# Frozen (`frozen: true`): the stages that made the shipped models and the data they trained on. The
+# remote holds regenerations of those datasets, not the ones the models trained on (the training
+# locks keep their hashes): a regenerated dataset never has the recorded hash, as its rows carry the
+# planners' wall-clock plan times. `dvc repro` therefore keeps the models in models/ (git files)
 # and recomputes only the evaluations after them. To retrain one on regenerated data (hours; new
 # weights, new reports), delete the `frozen: true` lines of its stage and of its data stage, then
 # `dvc repro shipped/dvc.yaml:<stage>`.
