@@ -7,13 +7,28 @@ that is valid (SPEC 6, checked again here at the row's payload) and executable (
 
 * `.csv`: first line `# ` + one JSON object (`STREAM_FORMAT`, task id, method, payload, the SPEC 6 and
   SPEC 8 verdicts, the worst ratio of each limit, the torque rate, the command period), then the column
-  header `time,q1..q7,dq1..dq7,ddq1..ddq7` and one line per command, every number in Python's shortest
-  repr (it reads back to the same double).
+  header `time,q1..q7,dq1..dq7,ddq1..ddq7,tau1..tau7` and one line per command, every number in
+  Python's shortest repr (it reads back to the same double).
 * `.mcap`: topic `JOINT_TRAJECTORY_TOPIC`, one `JointTrajectory` message (joint names panda_joint1..7,
-  one point per command with positions, velocities, accelerations and time_from_start; effort empty),
+  one point per command with positions, velocities, accelerations, effort and time_from_start; with
+  `--mcap-points samples`, one point per sample of the trajectory instead),
   encoded `cdr` with the standard `ros2msg` schema; metadata record `EXPORT_METADATA_NAME` with the same
   fields as the CSV header (values as strings, numbers in repr); attachments `panda.urdf` and
   `tasks.json` (the row's task at its payload: start, goal, obstacles), as `pipeline.record` writes them.
+
+`--mcap-points samples` is for ros2_control's joint_trajectory_controller, which interpolates
+between points that carry positions, velocities and accelerations with the quintic polynomial matching
+them at both ends: the polynomial of the SPEC 8 reference stream. Sampling it at its update rate, the
+controller commands the stream that was checked (at 1 kHz the same commands, up to rounding) from a
+few dozen points instead of one per millisecond. The metadata's `points` says which the file holds.
+
+The torque (`tau`, `effort`) is the SPEC section 2 torque at each command at the row's payload
+(rigid body with the payload as a point mass at the TCP, plus friction): the joint torque the motion
+needs, which SPEC 8 checks against tau_max, and the feedforward of a torque controller. libfranka's
+torque interface adds the arm's gravity compensation itself (`franka::Model::gravity`), so a client
+commanding these torques there subtracts it. Their rate of change is not bounded: the header's
+`torque_rate_ratio` is its worst ratio to libfranka's kMaxTorqueRate, whose rate limiter would clip
+commanded torques where it exceeds 1 (SPEC 8 reports it, does not require it).
 
 A refused row (not a success, invalid, or not executable) is printed with the reason and nothing is
 written for it; the command then exits 1. Every file is written whole to a temporary name and renamed.
@@ -37,12 +52,14 @@ from pipeline.core.tasks import Task, write_atomic
 from pipeline.record import (_HEADER_DEF, _SEP, _TIME_DEF, TASKS_ATTACHMENT, URDF_ATTACHMENT, _json_number, _stamp,
                              tasks_document, topic_token)
 
-STREAM_FORMAT = "supernominal-stream/1"
+STREAM_FORMAT = "supernominal-stream/2"  # /1: the same without the torque columns (still read)
+MCAP_POINTS = ("stream", "samples")  # the JointTrajectory's points: the 1 kHz commands, or the samples
 EXPORT_METADATA_NAME = "supernominal-export"
 JOINT_TRAJECTORY_TOPIC = "/joint_trajectory"
 JOINT_TRAJECTORY_SCHEMA = "trajectory_msgs/msg/JointTrajectory"
-CSV_COLUMNS = (["time"] + [f"q{i}" for i in range(1, NDOF + 1)] + [f"dq{i}" for i in range(1, NDOF + 1)]
-               + [f"ddq{i}" for i in range(1, NDOF + 1)])
+_STATE_COLUMNS = (["time"] + [f"q{i}" for i in range(1, NDOF + 1)] + [f"dq{i}" for i in range(1, NDOF + 1)]
+                  + [f"ddq{i}" for i in range(1, NDOF + 1)])
+CSV_COLUMNS = _STATE_COLUMNS + [f"tau{i}" for i in range(1, NDOF + 1)]
 _DURATION_DEF = "MSG: builtin_interfaces/Duration\nint32 sec\nuint32 nanosec\n"
 JOINT_TRAJECTORY_MSGDEF = (
     "std_msgs/Header header\n\nstring[] joint_names\n\nJointTrajectoryPoint[] points\n"
@@ -64,6 +81,7 @@ class ExportRequest:
     out: Path
     task_id: str | None = None  # None: every row of the table
     method: str | None = None
+    mcap_points: str = "stream"  # one of MCAP_POINTS
 
 
 @dataclass(frozen=True)
@@ -99,22 +117,26 @@ def stream_metadata(task: Task, method: str, spec6_reason: str, verdict: Executi
     }
 
 
-def stream_csv(stream: CommandStream, metadata: Mapping) -> bytes:
-    """The CSV file of a stream: `# {json}`, the column header, one repr-exact line per command."""
-    values = np.column_stack([stream.time, stream.q, stream.qd, stream.qdd]).tolist()
+def stream_csv(stream: CommandStream, torque: np.ndarray, metadata: Mapping) -> bytes:
+    """The CSV file of a stream and its torque (K, 7): `# {json}`, the column header, one repr-exact
+    line per command."""
+    values = np.column_stack([stream.time, stream.q, stream.qd, stream.qdd, torque]).tolist()
     lines = ["# " + json.dumps(metadata), ",".join(CSV_COLUMNS)]
     lines.extend(",".join(map(repr, row)) for row in values)
     return ("\n".join(lines) + "\n").encode("utf-8")
 
 
-def read_stream_csv(path) -> tuple[dict, CommandStream]:
-    """(metadata, stream) of an exported CSV."""
+def read_stream_csv(path) -> tuple[dict, CommandStream, np.ndarray | None]:
+    """(metadata, stream, torque (K, 7)) of an exported CSV; torque None in a file of the format
+    without it (supernominal-stream/1)."""
     text = Path(path).read_text(encoding="utf-8")
     first, header, *rows = text.splitlines()
-    if not first.startswith("# ") or header.split(",") != CSV_COLUMNS:
+    columns = header.split(",")
+    if not first.startswith("# ") or columns not in (CSV_COLUMNS, _STATE_COLUMNS):
         raise ValueError(f"{path}: not an exported stream (header)")
-    data = np.array([[float(x) for x in row.split(",")] for row in rows], dtype=float).reshape(-1, 1 + 3 * NDOF)
-    return json.loads(first[2:]), CommandStream(data[:, 0], data[:, 1:8], data[:, 8:15], data[:, 15:22])
+    data = np.array([[float(x) for x in row.split(",")] for row in rows], dtype=float).reshape(-1, len(columns))
+    torque = data[:, 22:29] if len(columns) == len(CSV_COLUMNS) else None
+    return json.loads(first[2:]), CommandStream(data[:, 0], data[:, 1:8], data[:, 8:15], data[:, 15:22]), torque
 
 
 def _metadata_strings(metadata: Mapping) -> dict[str, str]:
@@ -154,8 +176,9 @@ def _duration(seconds: float) -> dict:
     return {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}
 
 
-def stream_mcap(stream: CommandStream, metadata: Mapping, task: Task) -> bytes:
-    """The MCAP file of a stream: one JointTrajectory message, the metadata record, URDF and task."""
+def stream_mcap(stream: CommandStream, torque: np.ndarray, metadata: Mapping, task: Task) -> bytes:
+    """The MCAP file of a stream and its torque (K, 7, as each point's effort): one JointTrajectory
+    message, the metadata record, URDF and task."""
     from mcap_ros2.writer import Writer
 
     buf = io.BytesIO()
@@ -165,8 +188,8 @@ def stream_mcap(stream: CommandStream, metadata: Mapping, task: Task) -> bytes:
     writer.add_attachment(0, 0, URDF_ATTACHMENT, "application/xml", urdf_text.encode("utf-8"))
     writer.add_attachment(0, 0, TASKS_ATTACHMENT, "application/json",
                           (json.dumps(tasks_document([task]), indent=1) + "\n").encode("utf-8"))
-    q, qd, qdd = stream.q.tolist(), stream.qd.tolist(), stream.qdd.tolist()
-    points = [{"positions": q[k], "velocities": qd[k], "accelerations": qdd[k], "effort": [],
+    q, qd, qdd, tau = stream.q.tolist(), stream.qd.tolist(), stream.qdd.tolist(), np.asarray(torque).tolist()
+    points = [{"positions": q[k], "velocities": qd[k], "accelerations": qdd[k], "effort": tau[k],
                "time_from_start": _duration(float(tk))} for k, tk in enumerate(stream.time)]
     writer.write_message(JOINT_TRAJECTORY_TOPIC, schema, {
         "header": {"stamp": _stamp(0), "frame_id": ""},
@@ -178,10 +201,11 @@ def stream_mcap(stream: CommandStream, metadata: Mapping, task: Task) -> bytes:
     return buf.getvalue()
 
 
-def read_stream_mcap(path) -> tuple[dict, CommandStream]:
-    """(metadata, stream) of an MCAP holding a JointTrajectory on `JOINT_TRAJECTORY_TOPIC` (the first such
-    message; any file of that schema and topic, not only this package's, and {} without its metadata).
-    Times are those of time_from_start (ns resolution). Raises ValueError naming the file otherwise."""
+def read_stream_mcap(path) -> tuple[dict, CommandStream, np.ndarray | None]:
+    """(metadata, stream, effort (K, 7)) of an MCAP holding a JointTrajectory on `JOINT_TRAJECTORY_TOPIC`
+    (the first such message; any file of that schema and topic, not only this package's, and {} without
+    its metadata; effort None unless every point has one per joint). Times are those of time_from_start
+    (ns resolution). Raises ValueError naming the file otherwise."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -205,12 +229,13 @@ def read_stream_mcap(path) -> tuple[dict, CommandStream]:
     pts = message.points
     time = np.array([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in pts])
     arrays = []
-    for field in ("positions", "velocities", "accelerations"):
+    for field in ("positions", "velocities", "accelerations", "effort"):
         rows = [list(getattr(p, field)) for p in pts]
-        arrays.append(np.array(rows, dtype=float)[:, order] if all(len(r) == NDOF for r in rows)
-                      else np.zeros((len(pts), NDOF)))
+        complete = all(len(r) == NDOF for r in rows)
+        arrays.append(np.array(rows, dtype=float)[:, order] if complete
+                      else None if field == "effort" else np.zeros((len(pts), NDOF)))
     meta = parse_export_metadata(metadata[EXPORT_METADATA_NAME]) if EXPORT_METADATA_NAME in metadata else {}
-    return meta, CommandStream(time, *arrays)
+    return meta, CommandStream(time, *arrays[:3]), arrays[3]
 
 
 def _file_stem(task_id: str, method: str, taken: set[str]) -> str:
@@ -233,6 +258,8 @@ def export_rows(request: ExportRequest, log=print) -> list[ExportOutcome]:
     from pipeline.core.validity import Validator
     from pipeline.shards import read_matrix
 
+    if request.mcap_points not in MCAP_POINTS:
+        raise ValueError(f"export: mcap_points {request.mcap_points!r}: not one of {', '.join(MCAP_POINTS)}")
     if not request.table.is_file():
         raise ValueError(f"export: table {request.table}: not found")
     try:
@@ -280,10 +307,14 @@ def export_rows(request: ExportRequest, log=print) -> list[ExportOutcome]:
                 outcome = ExportOutcome(i, ids[i], methods[i], refused=f"not executable: {verdict.reason}")
             else:
                 stream = reference_stream(t, q, qd, qdd)
+                torque = validator.dynamics.torque(stream.q, stream.qd, stream.qdd, task.payload_kg)
                 metadata = stream_metadata(task, methods[i], "", verdict)
+                points = stream if request.mcap_points == "stream" else CommandStream(t, q, qd, qdd)
+                points_torque = torque if points is stream else validator.dynamics.torque(q, qd, qdd, task.payload_kg)
                 stem = _file_stem(ids[i], methods[i], taken)
-                files = {request.out / f"{stem}.csv": stream_csv(stream, metadata),
-                         request.out / f"{stem}.mcap": stream_mcap(stream, metadata, task)}
+                files = {request.out / f"{stem}.csv": stream_csv(stream, torque, {**metadata, "points": "stream"}),
+                         request.out / f"{stem}.mcap": stream_mcap(points, points_torque,
+                                                                   {**metadata, "points": request.mcap_points}, task)}
                 for path, data in files.items():
                     write_atomic(path, data)
                 outcome = ExportOutcome(i, ids[i], methods[i], written=tuple(files))
@@ -296,8 +327,8 @@ def export_rows(request: ExportRequest, log=print) -> list[ExportOutcome]:
 
 
 def register_cli(sub) -> None:
-    p = sub.add_parser("export", help="write the 1 kHz command stream of valid, executable rows (SPEC 8) as CSV "
-                                      "and as a ROS 2 JointTrajectory in MCAP")
+    p = sub.add_parser("export", help="write the 1 kHz command stream of valid, executable rows (SPEC 8), with the "
+                                      "SPEC 2 torque of each command, as CSV and as a ROS 2 JointTrajectory in MCAP")
     p.add_argument("table", help="SPEC 5 trajectory table (Parquet)")
     p.add_argument("--tasks", required=True, help="SPEC 4 task file holding the rows' tasks")
     which = p.add_mutually_exclusive_group(required=True)
@@ -305,12 +336,16 @@ def register_cli(sub) -> None:
     which.add_argument("--all", action="store_true", help="export every row of the table")
     p.add_argument("--method", help="only the rows of this method")
     p.add_argument("--out", required=True, help="output folder (created)")
+    p.add_argument("--mcap-points", choices=MCAP_POINTS, default="stream",
+                   help="the JointTrajectory's points: the 1 kHz commands (default), or the trajectory's samples, "
+                        "which ros2_control's joint_trajectory_controller interpolates into the same stream")
     p.set_defaults(func=_cmd_export)
 
 
 def _cmd_export(args) -> int:
     request = ExportRequest(table=Path(args.table), tasks=Path(args.tasks), out=Path(args.out),
-                            task_id=None if args.all else args.task, method=args.method)
+                            task_id=None if args.all else args.task, method=args.method,
+                            mcap_points=args.mcap_points)
     outcomes = export_rows(request)
     refused = sum(bool(o.refused) for o in outcomes)
     print(f"{len(outcomes) - refused} of {len(outcomes)} requested rows exported to {request.out}"

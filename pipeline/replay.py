@@ -216,15 +216,16 @@ def holds_joint_trajectory(mcap_path: str | os.PathLike) -> bool:
 
 def load_exported_stream(mcap_path: str | os.PathLike, task_id: str | None = None,
                          method: str | None = None) -> tuple[Recording, RecordedTrajectory]:
-    """An exported 1 kHz command stream as a one-trajectory recording: the JointTrajectory's points, the
-    SPEC section 2 torque at the metadata's payload, the attached URDF and task. `task_id` / `method`,
-    when given, must be the file's own."""
+    """An exported 1 kHz command stream as a one-trajectory recording: the JointTrajectory's points, their
+    effort (the export's SPEC section 2 torque; computed at the metadata's payload for a file whose
+    points carry none), the attached URDF and task. `task_id` / `method`, when given, must be the file's
+    own."""
     from pipeline.core.dynamics import PayloadDynamics
     from pipeline.export import EXPORT_METADATA_NAME, JOINT_TRAJECTORY_TOPIC, read_stream_mcap
 
     path = _check_path(mcap_path)
     try:
-        meta, stream = read_stream_mcap(path)
+        meta, stream, effort = read_stream_mcap(path)
     except ValueError as exc:
         raise ValueError(f"replay: {exc}") from None
     with open(path, "rb") as f:
@@ -246,7 +247,8 @@ def load_exported_stream(mcap_path: str | os.PathLike, task_id: str | None = Non
         entry.update(spec8_executable=meta["spec8_executable"], spec8_reason=meta.get("spec8_reason", ""),
                      spec8_worst={k[len("worst_"):]: v for k, v in meta.items() if k.startswith("worst_")},
                      torque_rate_ratio=meta.get("torque_rate_ratio"))
-    effort = PayloadDynamics(load_panda()).torque(stream.q, stream.qd, stream.qdd, payload or 0.0)
+    if effort is None:
+        effort = PayloadDynamics(load_panda()).torque(stream.q, stream.qd, stream.qdd, payload or 0.0)
     urdf = attachments.get(URDF_ATTACHMENT)
     recording = Recording(path, {"source": EXPORT_METADATA_NAME}, [entry], tasks,
                           urdf.decode("utf-8") if urdf is not None else None)

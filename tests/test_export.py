@@ -16,8 +16,9 @@ from mcap_ros2.decoder import DecoderFactory
 
 from pipeline.cli import main
 from pipeline.core.execution import check_executable, reference_stream
+from pipeline.core.robot import TAU_MAX
 from pipeline.core.tasks import load_tasks
-from pipeline.export import read_stream_csv, read_stream_mcap
+from pipeline.export import read_stream_csv, read_stream_mcap, stream_csv, stream_mcap
 
 SPEC_TASKS = Path(__file__).parent / "data" / "spec_vectors" / "tasks.json"
 TASK_ID = "h424242-0000"
@@ -38,6 +39,22 @@ def planned(tmp_path_factory):
     path = tmp_path_factory.mktemp("planned") / "table.parquet"
     pq.write_table(rows_table(rows), path)
     return {"table": path, "rows": {r["method"]: r for r in rows}, "task": task}
+
+
+def _spec2_torque(stream, payload_kg: float) -> np.ndarray:
+    """SPEC section 2 torque of a stream: RNEA of the Panda with a point mass of payload_kg added at the
+    TCP frame's placement (pinocchio.Inertia on a copy of the model), plus the SPEC friction."""
+    import pinocchio as pin
+
+    from pipeline.core.robot import friction_torque, load_panda
+
+    panda = load_panda()
+    model = pin.Model(panda.model)
+    frame = model.frames[panda.tcp_frame_id]
+    model.inertias[frame.parentJoint] += frame.placement.act(pin.Inertia(payload_kg, np.zeros(3), np.zeros((3, 3))))
+    data = model.createData()
+    rnea = np.array([pin.rnea(model, data, q, v, a) for q, v, a in zip(stream.q, stream.qd, stream.qdd)])
+    return rnea + friction_torque(stream.qd)
 
 
 def arrays(row):
@@ -62,19 +79,25 @@ def test_export_round_trip(tmp_path, planned, capsys):
     lines = (out / "h424242_0000__slsqp.csv").read_text(encoding="utf-8").splitlines()
     header = json.loads(lines[0].removeprefix("# "))
     table = list(csv.reader(lines[1:]))
-    assert table[0] == ["time"] + [f"{p}{i}" for p in ("q", "dq", "ddq") for i in range(1, 8)]
+    assert table[0] == ["time"] + [f"{p}{i}" for p in ("q", "dq", "ddq", "tau") for i in range(1, 8)]
     values = np.array(table[1:], dtype=float)
-    assert values.shape == (len(expected), 22)
+    assert values.shape == (len(expected), 29)
     for got, want in ((values[:, 0], expected.time), (values[:, 1:8], expected.q), (values[:, 8:15], expected.qd),
                       (values[:, 15:22], expected.qdd)):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    # the torque columns: SPEC 2 at the row's payload, from Pinocchio's RNEA on a model built here with
+    # the payload attached, plus the SPEC friction; their worst ratio is the header's SPEC 8 torque ratio
+    torque = _spec2_torque(expected, row["payload_kg"])
+    np.testing.assert_allclose(values[:, 22:29], torque, rtol=1e-9, atol=1e-9)
+    assert np.max(np.abs(values[:, 22:29]) / TAU_MAX) == pytest.approx(verdict.ratios["torque"], rel=1e-9)
     assert (header["task_id"], header["method"], header["payload_kg"]) == (TASK_ID, "slsqp", row["payload_kg"])
     assert header["spec6_valid"] and header["spec8_executable"] and header["commands"] == len(expected)
     for name, ratio in verdict.ratios.items():
         assert header[f"worst_{name}"] == ratio
-    meta_csv, stream_csv = read_stream_csv(out / "h424242_0000__slsqp.csv")
-    assert meta_csv == header
+    meta_csv, stream_csv, torque_csv = read_stream_csv(out / "h424242_0000__slsqp.csv")
+    assert meta_csv == header and header["format"] == "supernominal-stream/2"
     np.testing.assert_array_equal(stream_csv.q, values[:, 1:8])
+    np.testing.assert_array_equal(torque_csv, values[:, 22:29])
 
     # MCAP, read with the plain mcap reader and the mcap_ros2 decoder (no code of this package)
     with open(out / "h424242_0000__slsqp.mcap", "rb") as f:
@@ -89,7 +112,8 @@ def test_export_round_trip(tmp_path, planned, capsys):
         metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
         attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
     assert list(msg.joint_names) == JOINTS and len(msg.points) == len(expected)
-    for field, want in (("positions", expected.q), ("velocities", expected.qd), ("accelerations", expected.qdd)):
+    for field, want in (("positions", expected.q), ("velocities", expected.qd), ("accelerations", expected.qdd),
+                        ("effort", values[:, 22:29])):
         np.testing.assert_allclose(np.array([getattr(p, field) for p in msg.points]), want, rtol=0, atol=1e-12)
     times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in msg.points])
     np.testing.assert_allclose(times, expected.time, rtol=0, atol=1e-9)
@@ -99,9 +123,10 @@ def test_export_round_trip(tmp_path, planned, capsys):
     assert float(exported["worst_torque"]) == verdict.ratios["torque"]
     task_doc = json.loads(attachments["tasks.json"])
     assert task_doc["tasks"][0]["id"] == TASK_ID and "<robot" in attachments["panda.urdf"].decode()
-    meta_mcap, stream_mcap = read_stream_mcap(out / "h424242_0000__slsqp.mcap")
+    meta_mcap, stream_mcap, effort_mcap = read_stream_mcap(out / "h424242_0000__slsqp.mcap")
     assert meta_mcap["spec8_executable"] is True and meta_mcap["worst_jerk"] == verdict.ratios["jerk"]
     np.testing.assert_array_equal(stream_mcap.qdd, expected.qdd)
+    np.testing.assert_array_equal(effort_mcap, values[:, 22:29])
     assert not list(out.glob(".*"))  # no temporary file left behind
 
 
@@ -170,3 +195,59 @@ def test_read_stream_mcap_rejects_other_files(tmp_path):
         read_stream_mcap(garbage)
     with pytest.raises(ValueError, match="missing.mcap: file not found"):
         read_stream_mcap(tmp_path / "missing.mcap")
+
+
+def test_streams_without_torque_read_back_with_none(tmp_path, planned):
+    """A CSV of the format before the torque columns (supernominal-stream/1) and a JointTrajectory whose
+    points carry no effort (as other tools write them) still read, their torque None."""
+    row = planned["rows"]["slsqp"]
+    stream = reference_stream(*arrays(row))
+    verdict = check_executable(row["payload_kg"], *arrays(row))
+    from pipeline.export import stream_metadata
+
+    metadata = stream_metadata(planned["task"], "slsqp", "", verdict)
+    lines = stream_csv(stream, np.zeros((len(stream), 7)), {**metadata, "format": "supernominal-stream/1"}
+                       ).decode().splitlines()
+    old = [lines[0], ",".join(lines[1].split(",")[:22])] + [",".join(x.split(",")[:22]) for x in lines[2:]]
+    (tmp_path / "old.csv").write_text("\n".join(old) + "\n", encoding="utf-8")
+    meta, read, torque = read_stream_csv(tmp_path / "old.csv")
+    assert torque is None and meta["format"] == "supernominal-stream/1"
+    np.testing.assert_array_equal(read.qd, stream.qd)
+    (tmp_path / "bare.mcap").write_bytes(stream_mcap(stream, np.zeros((len(stream), 0)), metadata, planned["task"]))
+    _, read, effort = read_stream_mcap(tmp_path / "bare.mcap")
+    assert effort is None
+    np.testing.assert_array_equal(read.q, stream.q)
+
+
+def test_samples_as_points_interpolate_into_the_exported_stream(tmp_path, planned):
+    """`--mcap-points samples`: the JointTrajectory holds the trajectory's own samples (with their
+    torque), and their quintic Hermite interpolation, evaluated every millisecond, is the 1 kHz stream
+    of the CSV beside it."""
+    out = tmp_path / "out"
+    assert export(planned, out, "--task", TASK_ID, "--method", "slsqp", "--mcap-points", "samples") == 0
+    row = planned["rows"]["slsqp"]
+    t, q, qd, qdd = arrays(row)
+    meta, points, effort = read_stream_mcap(out / "h424242_0000__slsqp.mcap")
+    assert meta["points"] == "samples" and len(points) == len(t) < 200
+    np.testing.assert_allclose(points.time, t, rtol=0, atol=1e-9)
+    for got, want in ((points.q, q), (points.qd, qd), (points.qdd, qdd)):
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_allclose(effort, _spec2_torque(points, row["payload_kg"]), rtol=1e-9, atol=1e-9)
+    meta_csv, stream, _ = read_stream_csv(out / "h424242_0000__slsqp.csv")
+    assert meta_csv["points"] == "stream" and len(stream) > 10 * len(t)
+    # a controller's quintic between the points read back: per interval, the 6 x 6 system of position,
+    # velocity and acceleration at both ends solved here, evaluated at every 7th command
+    for k in range(0, len(stream), 7):
+        tau = stream.time[k]
+        i = min(int(np.searchsorted(points.time, tau, side="right")) - 1, len(points) - 2)
+        h = points.time[i + 1] - points.time[i]
+        rows = [[u**p for p in range(6)] for u in (0.0, h)]
+        rows += [[p * u ** (p - 1) if p >= 1 else 0.0 for p in range(6)] for u in (0.0, h)]
+        rows += [[p * (p - 1) * u ** (p - 2) if p >= 2 else 0.0 for p in range(6)] for u in (0.0, h)]
+        ends = np.stack([x[j] for x in (points.q, points.qd, points.qdd) for j in (i, i + 1)])
+        coef = np.linalg.solve(np.array(rows), ends)
+        u = tau - points.time[i]
+        np.testing.assert_allclose(np.array([u**p for p in range(6)]) @ coef, stream.q[k], rtol=0, atol=1e-8)
+    with pytest.raises(SystemExit):
+        export(planned, tmp_path / "bad", "--task", TASK_ID, "--mcap-points", "dense")
+    assert not (tmp_path / "bad").exists()

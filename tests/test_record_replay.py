@@ -24,7 +24,7 @@ from mcap_ros2.decoder import DecoderFactory
 from pipeline.core.dynamics import PayloadDynamics
 from pipeline.core.robot import load_panda
 from pipeline.core.scene import Box
-from pipeline.core.tasks import Task, parse_tasks, save_tasks
+from pipeline.core.tasks import Task, load_tasks, parse_tasks, save_tasks
 from pipeline.record import record_table, record_trajectories
 from pipeline.replay import read_recording, replay
 
@@ -376,3 +376,22 @@ def test_replay_exported_stream(tmp_path, exported, reference_torque):
     with pytest.raises(ValueError, match="unknown task id 't0002'.*'t0001'"):
         replay(exported["path"], task_id="t0002", save=tmp_path / "b.rrd")
     assert not (tmp_path / "b.rrd").exists()
+
+
+def test_replay_of_a_stream_without_effort_computes_the_torque(tmp_path, exported, reference_torque):
+    """A JointTrajectory whose points carry no effort (as other tools write them): the overlay is the
+    SPEC 2 torque at the metadata's payload, as for the export's own effort."""
+    from pipeline.export import read_stream_mcap, stream_mcap
+
+    meta, stream, effort = read_stream_mcap(exported["path"])
+    (task,) = [t for t in load_tasks(exported["path"].parent.parent / "tasks.json") if t.id == "t0001"]
+    bare = tmp_path / "bare.mcap"
+    bare.write_bytes(stream_mcap(stream, np.zeros((len(stream), 0)), meta, task.with_payload(meta["payload_kg"])))
+    assert read_stream_mcap(bare)[2] is None
+    out = tmp_path / "bare.rrd"
+    replay(bare, save=out)
+    pct = 100 * np.abs(reference_torque.torque(stream.q, stream.qd, stream.qdd, 6.0)) / SPEC_TAU_MAX
+    _, values = column_values(rrd_chunks(out, "/torque_pct/joint4"), "Scalars:scalars")
+    np.testing.assert_allclose(np.array(values)[:, 0], pct[:, 3], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(effort, reference_torque.torque(stream.q, stream.qd, stream.qdd, 6.0),
+                               rtol=1e-9, atol=1e-9)
