@@ -2,7 +2,7 @@
 
     python benchmarks/results_table.py [--tabletop reports/metrics.json]
                                        [--tabletop-detail reports/eval/metrics.json]
-                                       [--mbm reports/mbm/metrics.json]
+                                       [--mbm reports/mbm/metrics.json [reports/mbm-full/metrics.json]]
                                        [--motion-time reports/motion_time.json]
                                        [--methods M [M ...]] [--readme README.md]
 
@@ -19,7 +19,8 @@ Sources, as the evaluation writes them:
   and, where it has them, `duration_success_median_s` and `plan_execute_success_median_s`. Optional:
   a missing file, or a summary whose success rates disagree with `--tabletop` (another run), leaves
   those cells as "-" and says why under the table.
-* `--mbm`: `supernominal evaluate --section evaluate_mbm`'s summary, `metrics.all.<method>.<payload>kg`
+* `--mbm`: summaries of MotionBenchMaker sections, one table each, in the order given (default: the
+  123-task `evaluate_mbm` and the 682-task `evaluate_mbm_full`), `metrics.all.<method>.<payload>kg`
   with `tasks`, `success_rate`, `plan_time_success_median_s`, `duration_success_median_s`,
   `plan_execute_success_median_s`, and `metrics.all._all_methods` (union and static bound) when present.
 * `--motion-time`: `benchmarks/motion_time.py`'s report, `methods.<method>.all` with `tasks`, `success`,
@@ -40,6 +41,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -319,14 +321,15 @@ def motion_time_block(path: Path) -> str:
     return "\n".join(lines)
 
 
-def results_table(tabletop: Path | None, tabletop_detail: Path | None, mbm: Path | None,
+def results_table(tabletop: Path | None, tabletop_detail: Path | None, mbm: Path | Sequence[Path] | None,
                   methods: tuple[str, ...] = MAIN_METHODS, motion_time: Path | None = None) -> str:
-    """The markdown text of the results: one block per given source."""
+    """The markdown text of the results: one block per given source (`mbm`: one summary, or several,
+    a block each in their order)."""
     blocks = []
     if tabletop is not None:
         blocks.append(tabletop_block(tabletop, tabletop_detail, methods))
-    if mbm is not None:
-        blocks.append(mbm_block(mbm, methods))
+    for path in [mbm] if isinstance(mbm, Path) else (mbm or []):
+        blocks.append(mbm_block(path, methods))
     header = ("Each cell: success rate / median plan time / median duration / median plan + execute "
               "(medians over the successful plans; plan time includes validation). "
               "Made by `python benchmarks/results_table.py`.")
@@ -342,8 +345,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="tabletop evaluation metrics (default reports/metrics.json)")
     ap.add_argument("--tabletop-detail", type=Path, default=Path("reports/eval/metrics.json"),
                     help="the same run's full summary (default reports/eval/metrics.json)")
-    ap.add_argument("--mbm", type=Path, default=Path("reports/mbm/metrics.json"),
-                    help="MotionBenchMaker summary (default reports/mbm/metrics.json)")
+    ap.add_argument("--mbm", type=Path, nargs="+",
+                    default=[Path("reports/mbm/metrics.json"), Path("reports/mbm-full/metrics.json")],
+                    help="MotionBenchMaker summaries, a table each (default reports/mbm/metrics.json "
+                         "reports/mbm-full/metrics.json)")
     ap.add_argument("--motion-time", type=Path, default=Path("reports/motion_time.json"),
                     help="benchmarks/motion_time.py's report (default reports/motion_time.json)")
     ap.add_argument("--no-tabletop", action="store_true", help="leave the tabletop block out")

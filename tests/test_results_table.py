@@ -188,3 +188,17 @@ def test_readme_gets_the_text_between_its_markers_and_a_file_without_them_exits_
     plain.write_text("no markers\n")
     result = subprocess.run([sys.executable, str(SCRIPT), *args, "--readme", str(plain)], capture_output=True, text=True)
     assert result.returncode == 2 and "plain.md" in result.stderr and plain.read_text() == "no markers\n"
+
+
+def test_each_mbm_summary_gets_its_own_table_in_the_order_given(tmp_path):
+    full = json.loads(json.dumps(MBM))
+    full.update(tasks_file="mbm-full.json", git_commit="89abcdef0123")
+    full["metrics"]["all"]["diffusion-ddim/one-hot"]["3kg"] = _mbm_entry(40, 0.75, 0.5, 2.0, 2.5)
+    small, large = _write(tmp_path, "small.json", MBM), _write(tmp_path, "full.json", full)
+    args = ["--no-tabletop", "--no-motion-time", "--mbm", str(large), str(small)]
+    text = subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True, check=True).stdout
+    assert text.index("`mbm-full.json`") < text.index("`mbm-test.json`")
+    assert text.index("89abcdef0123") < text.index("0123abcd4567")
+    cells = _rows(text)["diffusion-ddim/one-hot"]
+    assert [row[0] for row in cells] == ["75% / 500 ms / 2.00 s / 2.50 s", "37.5% / 2.12 s / 4.00 s / 6.12 s"]
+    assert "3 kg (40 tasks)" in text and "3 kg (8 tasks)" in text
