@@ -19,8 +19,10 @@ Timeline: `time`, a duration in seconds equal to the trajectory's own time t (st
 
 An exported 1 kHz command stream (`pipeline.export`: a `trajectory_msgs/msg/JointTrajectory` on
 `/joint_trajectory`) replays the same way, one sample per command at its time_from_start; the torque is
-that of SPEC section 2 at the payload of the file's metadata (0 kg when it has none), and `/info` adds the
-stream's SPEC 8 verdict.
+the points' effort, or where they carry none that of SPEC section 2 at the payload of the file's
+metadata (0 kg when it has none), and `/info` adds the stream's SPEC 8 verdict. A file of the
+trajectory's samples (`export --mcap-points samples`) replays as the 1 kHz stream a controller
+interpolates from them (the SPEC 8 reference stream), its torque computed at every command.
 """
 
 from __future__ import annotations
@@ -228,6 +230,10 @@ def load_exported_stream(mcap_path: str | os.PathLike, task_id: str | None = Non
         meta, stream, effort = read_stream_mcap(path)
     except ValueError as exc:
         raise ValueError(f"replay: {exc}") from None
+    if meta.get("points") == "samples":  # the stream a controller interpolates from them, as checked
+        from pipeline.core.execution import reference_stream
+
+        stream, effort = reference_stream(stream.time, stream.q, stream.qd, stream.qdd), None
     with open(path, "rb") as f:
         reader = _open_reader(path, f)
         attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}

@@ -378,6 +378,29 @@ def test_replay_exported_stream(tmp_path, exported, reference_torque):
     assert not (tmp_path / "b.rrd").exists()
 
 
+def test_replay_of_exported_samples_is_the_1khz_stream(tmp_path, recorded, reference_torque):
+    """`export --mcap-points samples`: the file holds the trajectory's samples; the replay shows the 1 kHz
+    reference stream they interpolate into, with its torque at every command."""
+    from pipeline.core.execution import reference_stream
+    from pipeline.export import ExportRequest, export_rows
+    from pipeline.planners import rows_table
+
+    traj = recorded["trajs"]["t0001"]
+    table = tmp_path / "table.parquet"
+    pq.write_table(rows_table([{**recorded["rows"][0], "qd": traj[2], "qdd": traj[3]}]), table)
+    save_tasks(tmp_path / "tasks.json", list(recorded["tasks"].values()))
+    (outcome,) = export_rows(ExportRequest(table, tmp_path / "tasks.json", tmp_path / "out", mcap_points="samples"),
+                             log=lambda _: None)
+    path = next(p for p in outcome.written if p.suffix == ".mcap")
+    out = tmp_path / "samples.rrd"
+    result = replay(path, save=out)
+    stream = reference_stream(*traj)
+    assert result["n_samples"] == len(stream) > 10 * len(traj[0])
+    pct = 100 * np.abs(reference_torque.torque(stream.q, stream.qd, stream.qdd, 6.0)) / SPEC_TAU_MAX
+    times, values = column_values(rrd_chunks(out, "/torque_pct/joint2"), "Scalars:scalars")
+    np.testing.assert_allclose(np.array(times) / 1e9, stream.time, atol=1e-9)
+    np.testing.assert_allclose(np.array(values)[:, 0], pct[:, 1], rtol=1e-6, atol=1e-6)
+
 def test_replay_of_a_stream_without_effort_computes_the_torque(tmp_path, exported, reference_torque):
     """A JointTrajectory whose points carry no effort (as other tools write them): the overlay is the
     SPEC 2 torque at the metadata's payload, as for the export's own effort."""
