@@ -276,7 +276,7 @@ evaluate_mbm_collision_seed7:
 
 # The paper profile of the same: 682 tasks (bookshelf_small, box, cage, table_pick at 3 / 5 / 7 kg), the
 # methods of evaluate_mbm but its three inference ablations, side by side.
-#   supernominal evaluate --section evaluate_mbm_full       (about an hour with two workers)
+#   supernominal evaluate --section evaluate_mbm_full       (about 36 min with two workers)
 evaluate_mbm_full:
   tasks: ../shared/benchmarks/mbm/mbm-dev.json
   out: data/mbm/full
