@@ -277,7 +277,7 @@ evaluate_mbm_collision_seed7:
 # The paper profile of the same: 682 tasks (bookshelf_small, box, cage, table_pick at 3 / 5 / 7 kg), the
 # methods of evaluate_mbm but its three inference ablations, side by side.
 #   supernominal evaluate --section evaluate_mbm_full       (about 36 min with two workers)
-evaluate_mbm_full:
+evaluate_mbm_full: &mbm_full
   tasks: ../shared/benchmarks/mbm/mbm-dev.json
   out: data/mbm/full
   report: reports/mbm-full
@@ -292,3 +292,15 @@ evaluate_mbm_full:
   chunk_tasks: 20
   seed: 2025
   record_tasks: 0
+
+# A second draw on the full file (seed 7: the samplers' noise, OMPL's and the random weights), the
+# learned models and the classical planners only: what of the comparison is noise.
+#   supernominal evaluate --section evaluate_mbm_full_seed7   (about 28 min with two workers)
+evaluate_mbm_full_seed7:
+  <<: *mbm_full
+  out: data/mbm/full-seed7
+  report: reports/mbm-full-seed7
+  metrics: reports/mbm-full-seed7/metrics.json
+  methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@blind, diffusion-ddim/one-hot@random,
+            toppra-torque, toppra-torque-jerk]
+  seed: 7

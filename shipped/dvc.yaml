@@ -486,7 +486,7 @@ stages:
   evaluate_mbm_full:
     wdir: ..
     cmd: supernominal evaluate --params params.yaml --section evaluate_mbm_full
-    deps:
+    deps: &mbm_full_deps
       - ../shared/benchmarks/mbm/mbm-dev.json
       - models/numeric.pt
       - models/numeric-x0.pt
@@ -525,6 +525,24 @@ stages:
           cache: false
     plots:
       - reports/mbm-full/success.png:
+          cache: false
+
+  # the same file, another draw (seed 7), the learned models and the classical planners
+  evaluate_mbm_full_seed7:
+    wdir: ..
+    cmd: supernominal evaluate --params params.yaml --section evaluate_mbm_full_seed7
+    deps: *mbm_full_deps
+    params:
+      - evaluate_mbm_full_seed7
+    outs:
+      - data/mbm/full-seed7
+      - reports/mbm-full-seed7/REPORT.md:
+          cache: false
+    metrics:
+      - reports/mbm-full-seed7/metrics.json:
+          cache: false
+    plots:
+      - reports/mbm-full-seed7/success.png:
           cache: false
 
   # the same tasks: the scene models of data/mix and of data/mix-15k, random weights and toppra-torque
