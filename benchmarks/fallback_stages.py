@@ -7,7 +7,7 @@ Per payload: the fallback method's successes, split by the planner that returned
 `info.stage`), and its median plan time over them; the reference method's successes and median plan
 time over them; and how many of the diffusion planner's own successes (`--alone`, planned with the whole
 budget) took longer than the handoff (`--share` of the budget, the fallback's default), that is, would
-have been left to the fallback. Prints JSON.
+have been left to the fallback. Prints JSON; a missing or unreadable table exits 2 with its path.
 """
 
 from __future__ import annotations
@@ -15,20 +15,16 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
-
 import numpy as np
-import pyarrow.parquet as pq
+from _tables import table_rows  # benchmarks/_tables.py, beside this script
 
 from pipeline.planners.fallback import DEFAULT_DIFFUSION_SHARE
 
 
 def _rows_by_payload(path: str) -> dict[float, list[dict]]:
     """The table's rows (payload, success, plan time, `info` decoded from its JSON), per payload."""
-    names = pq.read_schema(path).names
-    table = pq.read_table(path, columns=[c for c in ("payload_kg", "success", "plan_time_s", "info") if c in names])
     out: dict[float, list[dict]] = {}
-    for row in table.to_pylist():
+    for row in table_rows(path, ("payload_kg", "success", "plan_time_s", "info")):
         row["info"] = json.loads(row.get("info") or "{}")
         out.setdefault(float(row["payload_kg"]), []).append(row)
     return out
@@ -68,13 +64,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--share", type=float, default=DEFAULT_DIFFUSION_SHARE,
                     help=f"the fallback's diffusion share of the budget (default {DEFAULT_DIFFUSION_SHARE})")
     args = ap.parse_args(argv)
-    for path in filter(None, (args.fallback, args.reference, args.alone)):
-        if not Path(path).is_file():
-            print(f"error: no evaluation table at {path}", file=sys.stderr)
-            return 2
-    split = stage_split(_rows_by_payload(args.fallback),
-                        _rows_by_payload(args.reference) if args.reference else None,
-                        _rows_by_payload(args.alone) if args.alone else None, args.share * args.budget)
+    try:
+        fallback, reference, alone = (_rows_by_payload(p) if p else None
+                                      for p in (args.fallback, args.reference, args.alone))
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    split = stage_split(fallback, reference, alone, args.share * args.budget)
     print(json.dumps(split, indent=1))
     return 0
 

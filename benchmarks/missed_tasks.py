@@ -19,10 +19,7 @@ import argparse
 import json
 import re
 import sys
-from pathlib import Path
-
-import pyarrow as pa
-import pyarrow.parquet as pq
+from _tables import table_rows  # benchmarks/_tables.py, beside this script
 
 from pipeline.mbm import scene_type
 
@@ -47,12 +44,8 @@ def category(failure: str) -> str:
 
 
 def _rows(path: str) -> dict[tuple[str, float], dict]:
-    try:
-        names = pq.read_schema(path).names
-        table = pq.read_table(path, columns=[c for c in ("task_id", "payload_kg", "success", "failure") if c in names])
-    except (OSError, pa.ArrowException) as exc:
-        raise ValueError(f"{path}: not a readable evaluation table ({exc})") from None
-    return {(r["task_id"], float(r["payload_kg"])): r for r in table.to_pylist()}
+    return {(r["task_id"], float(r["payload_kg"])): r for r in table_rows(path, ("task_id", "payload_kg", "success",
+                                                                                 "failure"))}
 
 
 def missed(rows: dict[tuple[str, float], dict], solved_by: dict[tuple[str, float], dict],
@@ -65,13 +58,13 @@ def missed(rows: dict[tuple[str, float], dict], solved_by: dict[tuple[str, float
         if row["success"] or other is None or not other["success"] or (scene is not None and kind != scene):
             continue
         failure = row.get("failure") or ""
+        name = category(failure)
+        distance = CLEARANCE_MM.search(failure) if name == "clearance" else None
         for group in ("all", kind):
             entry = out.setdefault(f"{payload:g}kg", {}).setdefault(group, {"tasks": 0, "by_category": {}})
             entry["tasks"] += 1
-            name = category(failure)
             entry["by_category"][name] = entry["by_category"].get(name, 0) + 1
-            distance = CLEARANCE_MM.search(failure)
-            if name == "clearance" and distance:
+            if distance:
                 mm = float(distance.group(1))
                 low, high = entry.get("clearance_mm_range", (mm, mm))
                 entry["clearance_mm_range"] = (min(low, mm), max(high, mm))
@@ -84,10 +77,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--solved-by", required=True, help="evaluation table of a method of the same run")
     ap.add_argument("--scene", help="only this MotionBenchMaker scene type (e.g. box)")
     args = ap.parse_args(argv)
-    for path in (args.table, args.solved_by):
-        if not Path(path).is_file():
-            print(f"error: no evaluation table at {path}", file=sys.stderr)
-            return 2
     try:
         result = missed(_rows(args.table), _rows(args.solved_by), args.scene)
     except ValueError as exc:

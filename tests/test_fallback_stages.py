@@ -1,6 +1,6 @@
 """benchmarks/fallback_stages.py on hand-made evaluation tables: successes split by the planner that
 returned them, medians over successes only, the diffusion planner's own successes past the handoff
-counted, and a missing table refused with exit 2 and its path."""
+counted, and a missing or unreadable table refused with exit 2 and its path."""
 
 from __future__ import annotations
 
@@ -48,3 +48,10 @@ def test_successes_are_split_by_stage_and_timed_over_successes_only(tmp_path):
 def test_a_missing_table_exits_2_naming_it(tmp_path):
     done = _run(str(tmp_path / "absent.parquet"))
     assert done.returncode == 2 and "absent.parquet" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_an_unreadable_table_exits_2_naming_it(tmp_path):
+    broken = tmp_path / "broken.parquet"
+    broken.write_bytes(b"not parquet")
+    done = _run(str(broken))
+    assert done.returncode == 2 and "broken.parquet" in done.stderr and "Traceback" not in done.stderr
