@@ -16,7 +16,6 @@ from mcap_ros2.decoder import DecoderFactory
 
 from pipeline.cli import main
 from pipeline.core.execution import check_executable, reference_stream
-from pipeline.core.robot import TAU_MAX
 from pipeline.core.tasks import load_tasks
 from pipeline.export import read_stream_csv, read_stream_mcap, stream_csv, stream_mcap
 
@@ -41,22 +40,6 @@ def planned(tmp_path_factory):
     return {"table": path, "rows": {r["method"]: r for r in rows}, "task": task}
 
 
-def _spec2_torque(stream, payload_kg: float) -> np.ndarray:
-    """SPEC section 2 torque of a stream: RNEA of the Panda with a point mass of payload_kg added at the
-    TCP frame's placement (pinocchio.Inertia on a copy of the model), plus the SPEC friction."""
-    import pinocchio as pin
-
-    from pipeline.core.robot import friction_torque, load_panda
-
-    panda = load_panda()
-    model = pin.Model(panda.model)
-    frame = model.frames[panda.tcp_frame_id]
-    model.inertias[frame.parentJoint] += frame.placement.act(pin.Inertia(payload_kg, np.zeros(3), np.zeros((3, 3))))
-    data = model.createData()
-    rnea = np.array([pin.rnea(model, data, q, v, a) for q, v, a in zip(stream.q, stream.qd, stream.qdd)])
-    return rnea + friction_torque(stream.qd)
-
-
 def arrays(row):
     return tuple(np.asarray(row[k], dtype=float) for k in ("t", "q", "qd", "qdd"))
 
@@ -65,7 +48,7 @@ def export(planned, out, *extra):
     return main(["export", str(planned["table"]), "--tasks", str(SPEC_TASKS), *extra, "--out", str(out)])
 
 
-def test_export_round_trip(tmp_path, planned, capsys):
+def test_export_round_trip(tmp_path, planned, capsys, reference_torque):
     out = tmp_path / "out"
     assert export(planned, out, "--task", TASK_ID, "--method", "slsqp") == 0
     assert "1 of 1 requested rows exported" in capsys.readouterr().out
@@ -85,11 +68,13 @@ def test_export_round_trip(tmp_path, planned, capsys):
     for got, want in ((values[:, 0], expected.time), (values[:, 1:8], expected.q), (values[:, 8:15], expected.qd),
                       (values[:, 15:22], expected.qdd)):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
-    # the torque columns: SPEC 2 at the row's payload, from Pinocchio's RNEA on a model built here with
-    # the payload attached, plus the SPEC friction; their worst ratio is the header's SPEC 8 torque ratio
-    torque = _spec2_torque(expected, row["payload_kg"])
+    # the torque columns: SPEC 2 at the row's payload, from the independent reference model (conftest:
+    # Pinocchio's RNEA with the payload appended, plus the SPEC friction written out); their worst ratio
+    # is the header's SPEC 8 torque ratio
+    torque = reference_torque.torque(expected.q, expected.qd, expected.qdd, row["payload_kg"])
     np.testing.assert_allclose(values[:, 22:29], torque, rtol=1e-9, atol=1e-9)
-    assert np.max(np.abs(values[:, 22:29]) / TAU_MAX) == pytest.approx(verdict.ratios["torque"], rel=1e-9)
+    assert np.max(np.abs(values[:, 22:29]) / reference_torque.tau_max) == pytest.approx(verdict.ratios["torque"],
+                                                                               rel=1e-9)
     assert (header["task_id"], header["method"], header["payload_kg"]) == (TASK_ID, "slsqp", row["payload_kg"])
     assert header["spec6_valid"] and header["spec8_executable"] and header["commands"] == len(expected)
     for name, ratio in verdict.ratios.items():
@@ -219,7 +204,7 @@ def test_streams_without_torque_read_back_with_none(tmp_path, planned):
     np.testing.assert_array_equal(read.q, stream.q)
 
 
-def test_samples_as_points_interpolate_into_the_exported_stream(tmp_path, planned):
+def test_samples_as_points_interpolate_into_the_exported_stream(tmp_path, planned, reference_torque):
     """`--mcap-points samples`: the JointTrajectory holds the trajectory's own samples (with their
     torque), and their quintic Hermite interpolation, evaluated every millisecond, is the 1 kHz stream
     of the CSV beside it."""
@@ -232,7 +217,8 @@ def test_samples_as_points_interpolate_into_the_exported_stream(tmp_path, planne
     np.testing.assert_allclose(points.time, t, rtol=0, atol=1e-9)
     for got, want in ((points.q, q), (points.qd, qd), (points.qdd, qdd)):
         np.testing.assert_array_equal(got, want)
-    np.testing.assert_allclose(effort, _spec2_torque(points, row["payload_kg"]), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(effort, reference_torque.torque(points.q, points.qd, points.qdd, row["payload_kg"]),
+                               rtol=1e-9, atol=1e-9)
     meta_csv, stream, _ = read_stream_csv(out / "h424242_0000__slsqp.csv")
     assert meta_csv["points"] == "stream" and len(stream) > 10 * len(t)
     # a controller's quintic between the points read back: per interval, the 6 x 6 system of position,
