@@ -341,20 +341,25 @@ def test_replay_cli(tmp_path, recorded, capsys):
     assert not (tmp_path / "x.rrd").exists()
 
 
-@pytest.fixture(scope="module")
-def exported(tmp_path_factory, recorded):
-    """The first recorded trajectory exported as its 1 kHz command stream (pipeline.export)."""
+def _export_first(recorded, folder: Path, mcap_points: str = "stream") -> dict:
+    """The first recorded trajectory exported (pipeline.export) into `folder`: its MCAP and arrays."""
     from pipeline.export import ExportRequest, export_rows
     from pipeline.planners import rows_table
 
-    folder = tmp_path_factory.mktemp("export")
     traj = recorded["trajs"]["t0001"]
     table = folder / "table.parquet"
     pq.write_table(rows_table([{**recorded["rows"][0], "qd": traj[2], "qdd": traj[3]}]), table)
     save_tasks(folder / "tasks.json", list(recorded["tasks"].values()))
-    (outcome,) = export_rows(ExportRequest(table, folder / "tasks.json", folder / "out"), log=lambda _: None)
+    (outcome,) = export_rows(ExportRequest(table, folder / "tasks.json", folder / "out", mcap_points=mcap_points),
+                             log=lambda _: None)
     assert not outcome.refused, outcome.refused
     return {"path": next(p for p in outcome.written if p.suffix == ".mcap"), "traj": traj}
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory, recorded):
+    """The first recorded trajectory exported as its 1 kHz command stream."""
+    return _export_first(recorded, tmp_path_factory.mktemp("export"))
 
 
 def test_replay_exported_stream(tmp_path, exported, reference_torque):
@@ -382,16 +387,9 @@ def test_replay_of_exported_samples_is_the_1khz_stream(tmp_path, recorded, refer
     """`export --mcap-points samples`: the file holds the trajectory's samples; the replay shows the 1 kHz
     reference stream they interpolate into, with its torque at every command."""
     from pipeline.core.execution import reference_stream
-    from pipeline.export import ExportRequest, export_rows
-    from pipeline.planners import rows_table
 
-    traj = recorded["trajs"]["t0001"]
-    table = tmp_path / "table.parquet"
-    pq.write_table(rows_table([{**recorded["rows"][0], "qd": traj[2], "qdd": traj[3]}]), table)
-    save_tasks(tmp_path / "tasks.json", list(recorded["tasks"].values()))
-    (outcome,) = export_rows(ExportRequest(table, tmp_path / "tasks.json", tmp_path / "out", mcap_points="samples"),
-                             log=lambda _: None)
-    path = next(p for p in outcome.written if p.suffix == ".mcap")
+    exported = _export_first(recorded, tmp_path, mcap_points="samples")
+    path, traj = exported["path"], exported["traj"]
     out = tmp_path / "samples.rrd"
     result = replay(path, save=out)
     stream = reference_stream(*traj)
