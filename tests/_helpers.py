@@ -31,7 +31,8 @@ def dataset_rows(path, columns: tuple[str, ...]):
 
 def benchmark_module(name: str):
     """The script `benchmarks/<name>.py` imported as a module (registered as `name` in sys.modules), with
-    `benchmarks/` on the path while it loads, for the scripts that import `_report` from beside them."""
+    `benchmarks/` on the path while it loads, for the scripts that import their helpers (`_report`,
+    `_tables`) from beside them."""
     import importlib.util
     import sys
     from pathlib import Path
