@@ -53,7 +53,7 @@ def _cmd_datagen(args) -> int:
     raw = _data_section(args)
     for key, val in (("n_tasks", args.n), ("seed", args.seed), ("executor", args.executor),
                      ("ray_address", args.address), ("workers", args.workers),
-                     ("shard_size", args.shard_size)):
+                     ("shard_size", args.shard_size), ("families", args.families)):
         if val is not None:
             raw[key] = val
     p = DataParams.from_dict(raw)
@@ -161,6 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--address", help="Ray head: auto, HOST:6379 or ray://HOST:10001; needs --executor ray")
     p.add_argument("--workers", type=int, help="worker processes, or CPUs of the local Ray; ignored with --address")
     p.add_argument("--shard-size", type=int, help="tasks per shard (default: the params' data.shard_size)")
+    p.add_argument("--families", help="scene families and weights, e.g. 'tabletop:0.5,crate:0.5' "
+                                      "(default: the params' data.families)")
     p.add_argument("--params", help="params file with a `data` section (default: the package's own "
                                     "defaults, those of the repository's params.yaml)")
     p.add_argument("--report", help="folder for the label histogram PNG and summary JSON")

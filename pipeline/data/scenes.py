@@ -1,5 +1,5 @@
-"""Procedural scene families of the training tasks: shelves, cages, bins, cluttered tables and reaches
-under a board, each a generator `(rng) -> Scene`.
+"""Procedural scene families of the training tasks: shelves, cages, bins, deep crates, cluttered tables
+and reaches under a board, each a generator `(rng) -> Scene`.
 
 A scene is a list of boxes (SPEC section 4: center, half extents, quaternion xyzw, robot base frame;
 the surface the robot stands on first) and the places of the scene: end-effector poses where an
@@ -91,6 +91,28 @@ class BinConfig:
     stand_probability: float = 0.5
     second_bin_probability: float = 0.5
     min_azimuth_gap_rad: float = 0.7  # between two bins
+
+
+@dataclass(frozen=True)
+class CrateConfig:
+    """One or two deep open crates (floor and four walls, taller than a bin's; optionally a divider
+    making two compartments) on the support or on a stand; places low inside, against a wall or in
+    the open floor, approached from above or tilted towards the near wall."""
+
+    distance_m: tuple[float, float] = (0.35, 0.7)  # base axis to the crate centre
+    azimuth_rad: tuple[float, float] = (-2.4, 2.4)
+    inner_x_m: tuple[float, float] = (0.28, 0.55)
+    inner_y_m: tuple[float, float] = (0.25, 0.5)
+    wall_height_m: tuple[float, float] = (0.15, 0.32)
+    wall_m: tuple[float, float] = (0.005, 0.025)  # wall thickness
+    stand_height_m: tuple[float, float] = (0.05, 0.4)
+    stand_probability: float = 0.5
+    divider_probability: float = 0.4  # a wall across the crate's long side, splitting it in two
+    second_crate_probability: float = 0.4
+    min_azimuth_gap_rad: float = 0.8  # between two crates
+    wall_gap_m: tuple[float, float] = (0.05, 0.1)  # TCP to the inner face of the near wall
+    floor_gap_m: tuple[float, float] = (0.02, 0.1)  # TCP above the crate's floor
+    tilt_rad: tuple[float, float] = (0.0, 0.45)  # approach from straight down towards the near wall
 
 
 @dataclass(frozen=True)
@@ -383,6 +405,64 @@ def bin_scene(rng: np.random.Generator, cfg: BinConfig = BinConfig()) -> Scene:
     return Scene("bin", boxes, places)
 
 
+def _crate(rng, cfg: CrateConfig, azimuth: float, label: str) -> tuple[list[Box], list[Place]]:
+    """One crate in its own frame (centre of its footprint at the origin): boxes and two places, the
+    first against one of the walls (a divider counts as one), the second anywhere on the floor."""
+    parts = _Parts()
+    ix, iy = _u(rng, cfg.inner_x_m), _u(rng, cfg.inner_y_m)
+    wall, h = _u(rng, cfg.wall_m), _u(rng, cfg.wall_height_m)
+    z0 = _u(rng, cfg.stand_height_m) if rng.random() < cfg.stand_probability else 0.0
+    ox, oy = ix / 2 + wall, iy / 2 + wall
+    if z0 > 0:
+        parts.box((-ox, -oy, 0.0), (ox, oy, z0))
+    floor, top = z0 + wall, z0 + wall + h
+    parts.box((-ox, -oy, z0), (ox, oy, floor))
+    parts.box((-ox, -oy, floor), (-ix / 2, oy, top))
+    parts.box((ix / 2, -oy, floor), (ox, oy, top))
+    parts.box((-ix / 2, -oy, floor), (ix / 2, -iy / 2, top))
+    parts.box((-ix / 2, iy / 2, floor), (ix / 2, oy, top))
+    # the compartment the places are in: the whole interior, or one side of a divider across local x
+    x_lo, x_hi = -ix / 2, ix / 2
+    if ix > 0.32 and rng.random() < cfg.divider_probability:
+        at = _u(rng, (-ix / 2 + 0.16, ix / 2 - 0.16))
+        parts.box((at - wall / 2, -iy / 2, floor), (at + wall / 2, iy / 2, floor + _u(rng, (0.5, 1.0)) * h))
+        x_lo, x_hi = (x_lo, at - wall / 2) if rng.random() < 0.5 else (at + wall / 2, x_hi)
+    lo = np.array([x_lo, -iy / 2, floor])
+    hi = np.array([x_hi, iy / 2, floor + cfg.floor_gap_m[1]])
+    yaw = _u(rng, (-np.pi, np.pi))
+    # against a wall: the TCP wall_gap_m from it, the fingers' opening along it, the approach tilted
+    # towards it (the wrist leans over the open floor)
+    side = int(rng.integers(4))  # -x, +x, -y, +y
+    axis, sign = side // 2, (-1.0, 1.0)[side % 2]
+    position = np.append(_sample_in(rng, lo[:2] + 0.05, hi[:2] - 0.05), floor + _u(rng, cfg.floor_gap_m))
+    position[axis] = (hi[axis] if sign > 0 else lo[axis]) - sign * _u(rng, cfg.wall_gap_m)
+    normal = np.zeros(3)
+    normal[axis] = sign
+    approach = DOWN + np.tan(_u(rng, cfg.tilt_rad)) * normal
+    along = yaw + (np.pi / 2 if axis == 0 else 0.0)  # the wall's direction, in the base frame's yaw
+    parts.place(position, approach, _hand_along(along, rng), lo, hi, f"{label} wall")
+    position = np.append(_sample_in(rng, lo[:2] + 0.07, hi[:2] - 0.07), floor + _u(rng, cfg.floor_gap_m))
+    tilt = np.array([_u(rng, (-0.2, 0.2)), _u(rng, (-0.2, 0.2)), 0.0])
+    long_axis = yaw if x_hi - x_lo >= iy else yaw + np.pi / 2
+    parts.place(position, DOWN + tilt, _hand_along(long_axis, rng), lo, hi, f"{label} floor")
+    origin = _u(rng, cfg.distance_m) * np.array([np.cos(azimuth), np.sin(azimuth), 0.0])
+    return parts.world(origin, yaw)
+
+
+def crate_scene(rng: np.random.Generator, cfg: CrateConfig = CrateConfig()) -> Scene:
+    """One or two deep crates on the support or on stands; places low inside, near the walls."""
+    azimuths = [_u(rng, cfg.azimuth_rad)]
+    if rng.random() < cfg.second_crate_probability:
+        other = _u(rng, (cfg.min_azimuth_gap_rad, 2 * cfg.azimuth_rad[1] - cfg.min_azimuth_gap_rad))
+        azimuths.append((azimuths[0] + other + np.pi) % (2 * np.pi) - np.pi)
+    boxes, places = [support_box()], []
+    for k, azimuth in enumerate(azimuths):
+        b, p = _crate(rng, cfg, azimuth, f"crate {k}")
+        boxes += b
+        places += p
+    return Scene("crate", boxes, places)
+
+
 def _footprint_distance(xy: np.ndarray, centers: np.ndarray, halves: np.ndarray, yaws: np.ndarray) -> np.ndarray:
     """Distance from points xy (P, 2) to each object's footprint rectangle (O objects): (P, O)."""
     d = xy[:, None, :] - centers[None, :, :2]
@@ -475,4 +555,4 @@ def under_scene(rng: np.random.Generator, cfg: UnderConfig = UnderConfig()) -> S
 
 
 GENERATORS = {"shelf": shelf_scene, "cage": cage_scene, "bin": bin_scene, "clutter": clutter_scene,
-              "under": under_scene}
+              "under": under_scene, "crate": crate_scene}
