@@ -304,3 +304,15 @@ evaluate_mbm_full_seed7:
   methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@blind, diffusion-ddim/one-hot@random,
             toppra-torque, toppra-torque-jerk]
   seed: 7
+
+# The full task file with the scene models of data/mix-crate, the scene mix with deep crates in it
+# (@crate: models/crate, stages train_scene_crate*), beside the default scene models, random weights and
+# the classical planners, side by side.
+#   supernominal evaluate --section evaluate_mbm_crate       (about 30 min with two workers)
+evaluate_mbm_crate:
+  <<: *mbm_full
+  out: data/mbm/full-crate
+  report: reports/mbm-crate
+  metrics: reports/mbm-crate/metrics.json
+  methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@crate, diffusion-ddim/one-hot@random,
+            toppra-torque, toppra-torque-jerk]

@@ -276,6 +276,66 @@ stages:
       - reports/train/scene-one-hot-15k-x0.csv:
           cache: false
 
+  # the scene mix with the deep-crate family (scenes.crate_scene) in it, the same size as data/mix
+  scene_mix_crate_data:
+    wdir: ..
+    cmd: >-
+      supernominal datagen --params profiles/scene-mix.yaml
+      --families tabletop:0.2,shelf:0.2,cage:0.15,bin:0.1,crate:0.15,clutter:0.1,under:0.1
+      --out data/mix-crate --report reports/data/mix-crate
+    deps: *mix_data_deps
+    outs:
+      - data/mix-crate
+    metrics:
+      - reports/data/mix-crate/datagen.json:
+          cache: false
+
+  # the scene networks of train_scene and train_scene_x0, the same sections, trained on data/mix-crate
+  train_scene_crate:
+    wdir: ..
+    cmd: >-
+      supernominal train --encoding one-hot --data data/mix-crate --params params.yaml --section train_scene
+      --out models/crate/one-hot-scene.pt --loss-csv reports/train/scene-one-hot-crate.csv
+    deps: &scene_crate_training_deps
+      - data/mix-crate
+      - pipeline/params.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/train.py
+      - pipeline/core/dynamics.py
+      - pipeline/core/ik.py
+      - pipeline/core/robot.py
+      - pipeline/core/scene.py
+      - pipeline/core/spheres.py
+      - pipeline/core/tasks.py
+      - pipeline/data/scenes.py
+      - pipeline/diffusion/checkpoint.py
+      - pipeline/diffusion/conditioning.py
+      - pipeline/diffusion/data.py
+      - pipeline/diffusion/encodings.py
+      - pipeline/diffusion/model.py
+    params:
+      - train_scene
+    outs:
+      - models/crate/one-hot-scene.pt:
+          cache: false
+      - reports/train/scene-one-hot-crate.csv:
+          cache: false
+
+  train_scene_crate_x0:
+    wdir: ..
+    cmd: >-
+      supernominal train --encoding one-hot --data data/mix-crate --params params.yaml --section train_scene_x0
+      --out models/crate/one-hot-scene-x0.pt --loss-csv reports/train/scene-one-hot-crate-x0.csv
+    deps: *scene_crate_training_deps
+    params:
+      - train_scene_x0
+    outs:
+      - models/crate/one-hot-scene-x0.pt:
+          cache: false
+      - reports/train/scene-one-hot-crate-x0.csv:
+          cache: false
+
   # the same scene networks trained with the collision term (TrainConfig.collision_weight)
   train_scene_collision:
     wdir: ..
@@ -545,6 +605,46 @@ stages:
       - reports/mbm-full-seed7/success.png:
           cache: false
 
+  # the full task file: the scene models of data/mix and of data/mix-crate, random weights and the
+  # classical planners, side by side
+  evaluate_mbm_crate:
+    wdir: ..
+    cmd: supernominal evaluate --params params.yaml --section evaluate_mbm_crate
+    deps:
+      - ../shared/benchmarks/mbm/mbm-dev.json
+      - models/one-hot-scene.pt
+      - models/one-hot-scene-x0.pt
+      - models/crate/one-hot-scene.pt
+      - models/crate/one-hot-scene-x0.pt
+      - pipeline/evaluate.py
+      - pipeline/mbm.py
+      - pipeline/metrics.py
+      - pipeline/params.py
+      - pipeline/plan.py
+      - pipeline/record.py
+      - pipeline/report.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/data/executor.py
+      - pipeline/data/scenes.py
+    params:
+      - evaluate_mbm_crate
+    outs:
+      - data/mbm/full-crate
+      - reports/mbm-crate/REPORT.md:
+          cache: false
+    metrics:
+      - reports/mbm-crate/metrics.json:
+          cache: false
+    plots:
+      - reports/mbm-crate/success.png:
+          cache: false
+
   # the same tasks: the scene models of data/mix and of data/mix-15k, random weights and toppra-torque
   evaluate_mbm_15k:
     wdir: ..
@@ -798,6 +898,36 @@ stages:
       - pipeline/data/scenes.py
     metrics:
       - reports/scene_collision_term.json:
+          cache: false
+
+  # the scene networks of data/mix and of data/mix-crate, and random weights, on held-out tasks of every
+  # procedural family, the deep crates included
+  scene_crate:
+    wdir: ..
+    cmd: >-
+      python benchmarks/scene_inference.py --per-family 20 --families shelf cage bin crate clutter under
+      --checkpoint models/one-hot-scene.pt --also crate=models/crate/one-hot-scene.pt
+      --variants default random-weights --out reports/scene_crate.json
+    deps:
+      - models/one-hot-scene.pt
+      - models/one-hot-scene-x0.pt
+      - models/crate/one-hot-scene.pt
+      - models/crate/one-hot-scene-x0.pt
+      - benchmarks/scene_inference.py
+      - benchmarks/_report.py
+      - pipeline/metrics.py
+      - pipeline/plan.py
+      - pipeline/record.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/data/scenes.py
+    metrics:
+      - reports/scene_crate.json:
           cache: false
 
   # the networks' samples alone, with a budget no plan reaches: every plan runs its 8 batches or stops

@@ -8,6 +8,7 @@ import pytest
 from pipeline.core.dynamics import static_capacity
 from pipeline.core.robot import Q_MAX, Q_MIN, load_panda
 from pipeline.core.scene import CollisionScene
+from pipeline.data.scenes import GENERATORS
 from pipeline.task_sampler import (FAMILIES, MIN_HOLD_KG, _best_holding, _dynamics, parse_family_mix,
                                    sample_scene_task, sample_task)
 
@@ -36,6 +37,11 @@ def ray_hit_swept(origin, direction, shift, boxes, sweep=np.linspace(0.0, 1.0, 1
     """Nearest hit of the rays from origin + s * shift, s in `sweep`: a wall of bars or rails lets
     some rays through, the frame around them stops the others."""
     return min(ray_hit(origin + s * np.asarray(shift), direction, boxes) for s in sweep)
+
+
+def horizontal_directions(n):
+    angles = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    return np.column_stack([np.cos(angles), np.sin(angles), np.zeros(n)])
 
 
 def horizontal(v):
@@ -92,14 +98,40 @@ def test_goal_is_inside_the_structure(scene_tasks, family):
         sideways = np.cross(UP, horizontal(a))
         assert hit(horizontal(a), 0.6, boxes)  # the back
         assert hit(sideways, 1.2, boxes) and hit(-sideways, 1.2, boxes)  # side walls on both hands
-    if family == "bin" or (cage and top_down):
+    if family in ("bin", "crate") or (cage and top_down):
         for d in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0)):
             assert hit(d, 0.8, boxes)  # walls all round (a yawed bin's diagonal)
         assert ray_hit(tcp, UP, boxes) == np.inf  # open at the top
+    if family == "crate":
+        assert ray_hit(tcp, DOWN, boxes) <= 0.1 + 1e-9  # low in the crate
+        walls = [ray_hit(tcp, d, boxes) for d in horizontal_directions(64)]
+        assert min(walls) >= 0.03  # the hand's room
+
     if family == "clutter":
         objects = [b for b in boxes if max(b.half_extents[:2]) < 0.1]
         near = [b for b in objects if np.hypot(*(np.asarray(b.center[:2]) - tcp[:2])) < 0.35]
         assert len(near) >= 2  # between objects
+
+
+def test_crate_places_are_low_and_one_is_against_a_wall():
+    """Every crate has a place on its open floor and one whose TCP is 5-10 cm from a wall (a divider
+    counts), the approach tilted towards that wall, so the wrist leans over the floor."""
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        scene = GENERATORS["crate"](rng)
+        boxes = scene.boxes[1:]
+        assert {p.label.split()[-1] for p in scene.places} == {"wall", "floor"}
+        for place in scene.places:
+            tcp, a = place.position, place.approach
+            assert 0.02 - 1e-9 <= ray_hit(tcp, DOWN, boxes) <= 0.1 + 1e-9
+            assert ray_hit(tcp, UP, boxes) == np.inf
+            walls = np.array([ray_hit(tcp, d, boxes) for d in horizontal_directions(180)])
+            assert walls.max() < np.inf  # walls all round
+            if place.label.endswith("wall"):
+                assert walls.min() >= 0.05 - 1e-6
+                assert abs(a[2]) > 0.999 or 0.05 - 1e-6 <= ray_hit(tcp, horizontal(a), boxes) <= 0.1 + 1e-6
+            else:
+                assert walls.min() >= 0.07 - 1e-6
 
 
 def test_scenes_are_randomized_across_seeds():
@@ -124,7 +156,7 @@ def test_capacity_selection_and_rejects():
 
 
 def test_family_mix_and_unknown_family():
-    mix = parse_family_mix("tabletop:0.2,shelf:0.2,cage:0.15,bin:0.15,clutter:0.15,under:0.15")
+    mix = parse_family_mix("tabletop:0.2,shelf:0.2,cage:0.15,bin:0.1,crate:0.15,clutter:0.1,under:0.1")
     assert set(mix) == set(FAMILIES) and abs(sum(mix.values()) - 1.0) < 1e-12
     with pytest.raises(ValueError, match="drawer"):
         sample_task("t", np.random.default_rng(0), family="drawer")
