@@ -134,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("tasks", help="sample a SPEC section 4 task file (the tabletop family, or a scene family)")
     p.add_argument("--n", type=int, required=True)
     p.add_argument("--family", default="tabletop",
-                   help="scene family: tabletop (SPEC section 3), shelf, cage, bin, clutter or under")
+                   help="scene family: tabletop (SPEC section 3), shelf, cage, bin, crate, clutter or under")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--payload", type=float, default=3.0, help="payload_kg of every task (default 3)")
     p.add_argument("--prefix", default="t")

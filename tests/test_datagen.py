@@ -93,6 +93,23 @@ def test_bad_params_are_rejected_with_the_key_named():
         DataParams.from_dict({"executor": "slurm"})
 
 
+def test_cli_datagen_families_override_and_unknown_family(tmp_path, capsys):
+    """`datagen --families` replaces the params' mix: a crate-only run's tasks are crates (boxes beside
+    the support); an unknown family is named, exits 2 and leaves no dataset folder."""
+    from pipeline.cli import main
+
+    bad = tmp_path / "bad"
+    assert main(["datagen", "--families", "tabletop:0.5,drawer:0.5", "--n", "2", "--out", str(bad)]) == 2
+    assert "drawer" in capsys.readouterr().err and not bad.exists()
+    out = tmp_path / "crates"
+    assert main(["datagen", "--families", "crate", "--n", "2", "--shard-size", "2", "--workers", "1",
+                 "--out", str(out)]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["params"]["families"] == "crate"
+    rows = pq.read_table(out / manifest["shards"][0]["name"]).column("obstacles").to_pylist()
+    assert rows and all(len(json.loads(o) if isinstance(o, str) else o) >= 6 for o in rows)  # support, floor, 4 walls
+
+
 def test_cli_tasks_then_validate_rejects_bad_file(tmp_path, capsys):
     """`tasks` through the CLI's entry point in this process; `validate` of the broken file in its own."""
     from pipeline.cli import main
