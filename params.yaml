@@ -316,3 +316,14 @@ evaluate_mbm_crate:
   metrics: reports/mbm-crate/metrics.json
   methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@crate, diffusion-ddim/one-hot@random,
             toppra-torque, toppra-torque-jerk]
+
+# The same comparison with seed 7.
+#   supernominal evaluate --section evaluate_mbm_crate_seed7
+evaluate_mbm_crate_seed7:
+  <<: *mbm_full
+  out: data/mbm/full-crate-seed7
+  report: reports/mbm-crate-seed7
+  metrics: reports/mbm-crate-seed7/metrics.json
+  methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@crate, diffusion-ddim/one-hot@random,
+            toppra-torque, toppra-torque-jerk]
+  seed: 7

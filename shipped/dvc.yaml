@@ -610,7 +610,7 @@ stages:
   evaluate_mbm_crate:
     wdir: ..
     cmd: supernominal evaluate --params params.yaml --section evaluate_mbm_crate
-    deps:
+    deps: &mbm_crate_deps
       - ../shared/benchmarks/mbm/mbm-dev.json
       - models/one-hot-scene.pt
       - models/one-hot-scene-x0.pt
@@ -643,6 +643,24 @@ stages:
           cache: false
     plots:
       - reports/mbm-crate/success.png:
+          cache: false
+
+  # the same comparison with seed 7 (the samplers' noise, OMPL's and the random weights)
+  evaluate_mbm_crate_seed7:
+    wdir: ..
+    cmd: supernominal evaluate --params params.yaml --section evaluate_mbm_crate_seed7
+    deps: *mbm_crate_deps
+    params:
+      - evaluate_mbm_crate_seed7
+    outs:
+      - data/mbm/full-crate-seed7
+      - reports/mbm-crate-seed7/REPORT.md:
+          cache: false
+    metrics:
+      - reports/mbm-crate-seed7/metrics.json:
+          cache: false
+    plots:
+      - reports/mbm-crate-seed7/success.png:
           cache: false
 
   # the same tasks: the scene models of data/mix and of data/mix-15k, random weights and toppra-torque
@@ -807,6 +825,35 @@ stages:
       - pipeline/data/scenes.py
     metrics:
       - reports/latency/payloads.json:
+          cache: false
+
+  # the same tabletop tasks planned by the shipped scene networks and by those of data/mix-crate, side by side
+  latency_crate:
+    wdir: ..
+    cmd: >-
+      python benchmarks/latency.py --tasks reports/eval/tasks.json --n 100 --payload 3 6 9 --interleave
+      --checkpoint models/one-hot-scene.pt models/crate/one-hot-scene.pt --out reports/latency/crate.json
+    deps:
+      - reports/eval/tasks.json
+      - models/one-hot-scene.pt
+      - models/one-hot-scene-x0.pt
+      - models/crate/one-hot-scene.pt
+      - models/crate/one-hot-scene-x0.pt
+      - benchmarks/latency.py
+      - benchmarks/_report.py
+      - pipeline/metrics.py
+      - pipeline/plan.py
+      - pipeline/record.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/data/scenes.py
+    metrics:
+      - reports/latency/crate.json:
           cache: false
 
   # the scene models trained on data/mix and on data/mix-15k, and random weights, side by side on 300
