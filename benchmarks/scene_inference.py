@@ -55,8 +55,7 @@ import numpy as np
 
 from _report import provenance  # benchmarks/_report.py, beside this script
 
-FAMILIES = ("shelf", "cage", "bin", "clutter", "under")  # the default; "tabletop" may be named too
-ALLOWED_FAMILIES = FAMILIES + ("tabletop",)
+FAMILIES = ("shelf", "cage", "bin", "clutter", "under")  # the default; any of task_sampler.FAMILIES may be named
 VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineConfig fields); "random_weights": seed
     "default": {},
     "no-guidance": {"guidance_beta": 0.0},
@@ -193,9 +192,11 @@ def main(argv=None) -> int:
     for name in args.variants:
         if name not in VARIANTS:
             ap.error(f"--variants: unknown variant {name!r}; one of {list(VARIANTS)}")
+    from pipeline.task_sampler import FAMILIES as ALL_FAMILIES
+
     for family in args.families:
-        if family not in ALLOWED_FAMILIES:
-            ap.error(f"--families: unknown family {family!r}; one of {list(ALLOWED_FAMILIES)}")
+        if family not in ALL_FAMILIES:
+            ap.error(f"--families: unknown family {family!r}; one of {list(ALL_FAMILIES)}")
     if args.per_family < 1 or args.budget <= 0:
         ap.error("--per-family must be >= 1 and --budget > 0")
     also = {}  # '@NAME' (the suffix of its variants' names) -> checkpoint of each --also network
