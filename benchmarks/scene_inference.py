@@ -80,6 +80,7 @@ VARIANTS = {  # name -> settings of make_planner (flat SamplerConfig / RefineCon
     "avoid-check-5": {"avoid_check_every": 5},
     "seeds-4": {"candidates": 4},
     "repair-0.95": {"repair_limit_scale": 0.95},
+    "repair-rounds-2": {"repair_avoid_rounds": 2},
     "repair-0.985": {"repair_limit_scale": 0.985},
     "time-optimal-256-on-240": {"time_optimal_samples": 256, "time_optimal_gridpoints": 240},
     "time-optimal-no-retry": {"time_optimal_retry_below": 0.0},
@@ -112,6 +113,27 @@ def held_out_tasks(families, per_family: int, seed: int) -> list:
             if found == per_family:
                 break
     return tasks
+
+
+CAPACITY_BANDS = {"<5": (0.0, 5.0), "5-7": (5.0, 7.0), ">=7": (7.0, np.inf)}  # payload bands, kg
+
+
+def capacity_band(payload_kg: float) -> str:
+    return next(name for name, (lo, hi) in CAPACITY_BANDS.items() if lo <= payload_kg < hi)
+
+
+def near_capacity(tasks, fraction: float) -> list:
+    """Each task at `fraction` of the payload its weaker endpoint holds at rest (rounded down to 0.1 kg):
+    paths between endpoints near their static capacity, through configurations that may hold less."""
+    from pipeline.core.dynamics import PayloadDynamics, static_capacity
+    from pipeline.core.robot import load_panda
+
+    dynamics = PayloadDynamics(load_panda())
+    out = []
+    for task in tasks:
+        held = min(static_capacity(task.start, dynamics), static_capacity(task.goal, dynamics))
+        out.append(task.with_payload(float(np.floor(fraction * held * 10.0) / 10.0)))
+    return out
 
 
 def add_held_out_arguments(ap: argparse.ArgumentParser) -> None:
@@ -182,6 +204,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     add_held_out_arguments(ap)
     ap.add_argument("--checkpoint", help="the network (default: sampling.default_checkpoint)")
+    ap.add_argument("--near-capacity", type=float, metavar="FRACTION",
+                    help="instead of --payloads: each task at this fraction of the payload its weaker endpoint "
+                         "holds at rest")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
     ap.add_argument("--also", action="append", default=[], metavar="NAME=PATH",
                     help="plan the variants with this network too, reported as <variant>@NAME")
@@ -197,6 +222,8 @@ def main(argv=None) -> int:
     for family in args.families:
         if family not in ALL_FAMILIES:
             ap.error(f"--families: unknown family {family!r}; one of {list(ALL_FAMILIES)}")
+    if args.near_capacity is not None and not 0 < args.near_capacity <= 1:
+        ap.error(f"--near-capacity must be in (0, 1], got {args.near_capacity}")
     if args.per_family < 1 or args.budget <= 0:
         ap.error("--per-family must be >= 1 and --budget > 0")
     also = {}  # '@NAME' (the suffix of its variants' names) -> checkpoint of each --also network
@@ -219,7 +246,14 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     base = held_out_tasks(args.families, args.per_family, args.seed)
     print(f"{len(base)} tasks sampled in {time.perf_counter() - t0:.1f} s; network {checkpoint}", file=sys.stderr)
-    tasks = [t.with_payload(p) for p in args.payloads for t in base]
+    if args.near_capacity is None:
+        tasks = [t.with_payload(p) for p in args.payloads for t in base]
+        groups = [f"{p:g}" for p in args.payloads]
+        group_of = lambda row: f"{row['payload_kg']:g}"  # noqa: E731
+    else:  # one task per sampled one, at the fraction of the payload its weaker endpoint holds at rest
+        tasks = near_capacity(base, args.near_capacity)
+        groups = list(CAPACITY_BANDS)
+        group_of = lambda row: capacity_band(row["payload_kg"])  # noqa: E731
     validator = Validator()
     networks = {"": checkpoint, **also}  # the first network's variants keep their plain names
     # random weights replace every trained weight: planned once, whatever the networks compared
@@ -228,9 +262,10 @@ def main(argv=None) -> int:
     report = {**provenance("scene_inference.py", argv),
               "checkpoint": checkpoint, "also": {suffix[1:]: path for suffix, path in also.items()},
               "task_seed": args.seed, "families": args.families, "per_family": args.per_family,
-              "payloads_kg": args.payloads, "budget_s": args.budget, "variants": {}}
+              "payloads_kg": args.payloads if args.near_capacity is None else "near capacity",
+              "near_capacity": args.near_capacity, "budget_s": args.budget, "variants": {}}
     print(f"{'variant':50s} {'all':>12s} " + " ".join(f"{f:>10s}" for f in args.families)
-          + " " + " ".join(f"{p:>8g}kg" for p in args.payloads) + "   median ms")
+          + " " + " ".join(f"{g:>8s}kg" for g in groups) + "   median ms")
     if args.slower_than is not None:
         seed_process(1)
         planner = build(VARIANTS["default"], checkpoint, args.budget, 0)
@@ -252,14 +287,14 @@ def main(argv=None) -> int:
         rows = rows_of[name]
         entry = {"settings": VARIANTS[variant_of(name)], "checkpoint": networks[network_of(name)], "all": summary(rows),
                  "family": {f: summary([r for r in rows if r["family"] == f]) for f in args.families},
-                 "payload": {f"{p:g}": summary([r for r in rows if r["payload_kg"] == p]) for p in args.payloads},
+                 "payload": {g: summary([r for r in rows if group_of(r) == g]) for g in groups},
                  "failures": {}}
         reference = rows_of[names[0]]
         if name != names[0]:
             entry[f"against_{names[0]}"] = {
                 "all": paired(rows, reference),
-                "payload": {f"{p:g}": paired([r for r in rows if r["payload_kg"] == p],
-                                             [r for r in reference if r["payload_kg"] == p]) for p in args.payloads}}
+                "payload": {g: paired([r for r in rows if group_of(r) == g],
+                                      [r for r in reference if group_of(r) == g]) for g in groups}}
         for r in rows:
             if not r["success"]:
                 reason = failure_kind(r["failure"])
@@ -269,7 +304,7 @@ def main(argv=None) -> int:
         rate = lambda part: "-" if part["success_rate"] is None else f"{part['success_rate']:.2f}"
         print(f"{name:50s} {a['success']:4d}/{a['tasks']:<4d}   "
               + " ".join(f"{rate(entry['family'][f]):>10s}" for f in args.families) + " "
-              + " ".join(f"{rate(entry['payload'][f'{p:g}']):>10s}" for p in args.payloads)
+              + " ".join(f"{rate(entry['payload'][g]):>10s}" for g in groups)
               + f"   {a['plan_time_median_ms'] if a['plan_time_median_ms'] is not None else float('nan'):.1f}", flush=True)
     write_atomic(Path(args.out), (json.dumps(report, indent=1) + "\n").encode())
     print(f"wrote {args.out}")

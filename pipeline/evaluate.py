@@ -85,6 +85,7 @@ ABLATIONS = {  # `<spec>@<name>`: the default planner with one part of its scene
     "guided": {"guidance_beta": 0.05},  # the denoising's collision guidance on (off by default)
     "no-avoidance": {"avoid_steps": 0},  # without the refiner's covariant collision avoidance
     "no-escape": {"escape_m": 0.0},  # without its escape moves for wedged ends
+    "repair-rounds": {"repair_avoid_rounds": 2},  # a repair that collides avoided and repaired again, twice
 }
 
 

@@ -193,6 +193,26 @@ def test_an_avoided_path_that_cannot_hold_the_payload_is_repaired_again(validato
         assert verdict.valid, verdict.reason
 
 
+def test_a_repair_that_collides_again_is_avoided_and_repaired_again(validator):
+    """The 9 kg repair task with a box just above where the repaired path's hand passes (not on the
+    straight path): the repaired path collides, the avoidance frees it and the second repair puts it
+    back into the box, so by default every candidate is left unrepaired and fails on static torque;
+    with `repair_avoid_rounds` the repair and the avoidance alternate until both hold."""
+    box = Box((0.4203, -0.088, 0.5904), (0.05, 0.05, 0.05), (0, 0, 0, 1))
+    task = Task("repair-avoid-rounds", REPAIR_START, REPAIR_GOAL, 9.0, [TABLE, box])
+    line = straight(task)
+    assert first_collision(task, line[0]) < 0
+    default = Refiner(RefineConfig(), validator.dynamics)
+    assert list(default.refine(task, line, avoid_until=time.perf_counter() + 30.0)) == [STATIC_TORQUE_FAILURE] * 2
+    rounds = Refiner(RefineConfig(repair_avoid_rounds=2), validator.dynamics)
+    candidates = list(rounds.refine(task, line, avoid_until=time.perf_counter() + 30.0))
+    assert len(candidates) == 2
+    for moved in candidates:
+        assert isinstance(moved, Trajectory), moved
+        verdict = validator.check(task, moved.t, moved.q, moved.qd, moved.qdd)
+        assert verdict.valid, verdict.reason
+
+
 def test_sampled_derivatives_are_projected_and_kept_consistent(spec_tasks, refiner, validator):
     """Positions with velocity and acceleration channels that disagree with them (as a sampler's do) come
     out integrating consistently (SPEC 6.4 after the timing) and start and end at rest."""

@@ -54,6 +54,8 @@ class RefineConfig:
     avoid_margin_m: float = 0.02  # clearance the avoidance's sphere-model penetration cost asks for
     repair_after_avoid: bool = True  # the avoided paths that cannot hold the payload at rest inside (the
     # descent knows no torque) go through the static-torque repair again, kept where still free
+    repair_avoid_rounds: int = 0  # a repaired path that collides again is avoided again and repaired
+    # again, up to this many rounds (0: the avoided path is kept unrepaired)
     escape_m: float = 0.12  # escape moves (`escape.py`, with the avoidance): colliding candidates also go
     # start -> a retreat of the hand this far back -> the sampled path -> the goal's retreat -> goal (0 = off)
     escape_fraction: float = 0.2  # share of a path's states on each straight move to or from a retreat
@@ -109,7 +111,8 @@ class RefineConfig:
                              f"got {self.time_optimal_stage!r}")
         if len(self.profile_scales) != 3 or not all(s > 0 for s in self.profile_scales):
             raise ValueError(f"profile_scales must be 3 positive numbers, got {self.profile_scales!r}")
-        for name in ("limit_passes", "repair_steps", "avoid_steps", "time_scaling_rounds", "execution_rounds"):
+        for name in ("limit_passes", "repair_steps", "avoid_steps", "repair_avoid_rounds", "time_scaling_rounds",
+                     "execution_rounds"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.escape_m < 0 or not 0 < self.escape_fraction < 0.5:

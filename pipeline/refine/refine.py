@@ -23,6 +23,7 @@ caller reaches it, so a planner that takes the first valid candidate pays for on
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 
 import numpy as np
@@ -197,21 +198,47 @@ class Refiner:
             sources += [colliding[j] for j in still]
         for rows, moved in avoided_paths(task, paths, self.config, self.sphere_model, deadline):
             if self.config.repair_after_avoid and self.config.repair_steps:
-                moved = self._repaired_if_free(task, moved)
+                moved = self._repaired_if_free(task, moved, deadline)
             for j, row in enumerate(rows):
                 yield self._timed(task, moved[0][j], moved[1][j], moved[2][j], durations[sources[row]])
 
-    def _repaired_if_free(self, task: Task, profiles):
+    def _repaired_if_free(self, task: Task, profiles, deadline: float = np.inf):
         """The profiles with the paths that the static-torque repair changes replaced by their repair,
-        where the repaired path is still free (SPEC 6.7, exact); the others as they were."""
+        where the repaired path is still free (SPEC 6.7, exact); the others as they were. With
+        `repair_avoid_rounds`, a repair that collides is moved out of collision again (`avoided_paths`)
+        and, where that frees it, repaired again, round after round: the path that comes free last
+        replaces the original (which is kept where no round frees a path)."""
         q, dq, ddq = profiles
-        fixed = repaired_profiles(task, q, dq, ddq, self.dynamics, self.config, self._repair_metric)
-        if fixed[0] is q:
-            return profiles
-        q, dq, ddq = q.copy(), dq.copy(), ddq.copy()
-        for j in range(len(q)):
-            if not np.array_equal(fixed[0][j], q[j]) and first_collision(task, fixed[0][j]) < 0:
-                q[j], dq[j], ddq[j] = fixed[0][j], fixed[1][j], fixed[2][j]
+        trying = np.arange(len(q))  # the paths whose repair is still to be tried, and their current profiles
+        current = profiles
+        for round_ in range(self.config.repair_avoid_rounds + 1):
+            fixed = repaired_profiles(task, *current, self.dynamics, self.config, self._repair_metric)
+            if fixed[0] is current[0]:
+                break
+            if q is profiles[0]:
+                q, dq, ddq = q.copy(), dq.copy(), ddq.copy()
+            colliding = []
+            for j, row in enumerate(trying):
+                if np.array_equal(fixed[0][j], current[0][j]):
+                    continue
+                if first_collision(task, fixed[0][j]) < 0:
+                    q[row], dq[row], ddq[row] = fixed[0][j], fixed[1][j], fixed[2][j]
+                else:
+                    colliding.append(j)
+            if not colliding or round_ == self.config.repair_avoid_rounds or time.perf_counter() >= deadline:
+                break
+            freed = [], [], [], []
+            for rows, moved in avoided_paths(task, fixed[0][colliding], self.config, self.sphere_model, deadline):
+                for k, r in enumerate(rows):
+                    if first_collision(task, moved[0][k]) < 0:
+                        for out, x in zip(freed, (trying[colliding[r]], *(m[k] for m in moved))):
+                            out.append(x)
+            if not freed[0]:
+                break
+            for row, qq, dd, aa in zip(*freed):  # free, maybe above the static torque limits: repaired next round
+                q[row], dq[row], ddq[row] = qq, dd, aa
+            trying = np.array(freed[0])
+            current = tuple(np.stack(f) for f in freed[1:])
         return q, dq, ddq
 
     def _retreats(self, task: Task):
