@@ -327,3 +327,13 @@ evaluate_mbm_crate_seed7:
   methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@crate, diffusion-ddim/one-hot@random,
             toppra-torque, toppra-torque-jerk]
   seed: 7
+
+# The full task file with the refiner's repair and avoidance alternating (@repair-rounds:
+# RefineConfig.repair_avoid_rounds = 2) beside the default and toppra-torque-jerk, side by side.
+#   supernominal evaluate --section evaluate_mbm_repair_rounds
+evaluate_mbm_repair_rounds:
+  <<: *mbm_full
+  out: data/mbm/full-repair-rounds
+  report: reports/mbm-repair-rounds
+  metrics: reports/mbm-repair-rounds/metrics.json
+  methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@repair-rounds, toppra-torque-jerk]

@@ -663,6 +663,25 @@ stages:
       - reports/mbm-crate-seed7/success.png:
           cache: false
 
+  # the full task file: the default planner, the same with the repair and the avoidance alternating
+  # (@repair-rounds), and toppra-torque-jerk
+  evaluate_mbm_repair_rounds:
+    wdir: ..
+    cmd: supernominal evaluate --params params.yaml --section evaluate_mbm_repair_rounds
+    deps: *mbm_full_deps
+    params:
+      - evaluate_mbm_repair_rounds
+    outs:
+      - data/mbm/full-repair-rounds
+      - reports/mbm-repair-rounds/REPORT.md:
+          cache: false
+    metrics:
+      - reports/mbm-repair-rounds/metrics.json:
+          cache: false
+    plots:
+      - reports/mbm-repair-rounds/success.png:
+          cache: false
+
   # the same tasks: the scene models of data/mix and of data/mix-15k, random weights and toppra-torque
   evaluate_mbm_15k:
     wdir: ..
@@ -975,6 +994,33 @@ stages:
       - pipeline/data/scenes.py
     metrics:
       - reports/scene_crate.json:
+          cache: false
+
+  # held-out tasks of every procedural family at 95% of the payload their weaker endpoint holds at rest,
+  # the default planner beside the same with the repair and the avoidance alternating
+  scene_repair_rounds:
+    wdir: ..
+    cmd: >-
+      python benchmarks/scene_inference.py --per-family 20 --families shelf cage bin crate clutter under
+      --near-capacity 0.95 --variants default repair-rounds-2 --out reports/scene_repair_rounds.json
+    deps: &scene_inference_deps
+      - models/one-hot-scene.pt
+      - models/one-hot-scene-x0.pt
+      - benchmarks/scene_inference.py
+      - benchmarks/_report.py
+      - pipeline/metrics.py
+      - pipeline/plan.py
+      - pipeline/record.py
+      - pipeline/shards.py
+      - pipeline/task_sampler.py
+      - pipeline/timeparam.py
+      - pipeline/core
+      - pipeline/diffusion
+      - pipeline/planners
+      - pipeline/refine
+      - pipeline/data/scenes.py
+    metrics:
+      - reports/scene_repair_rounds.json:
           cache: false
 
   # the networks' samples alone, with a budget no plan reaches: every plan runs its 8 batches or stops
