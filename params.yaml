@@ -337,3 +337,13 @@ evaluate_mbm_repair_rounds:
   report: reports/mbm-repair-rounds
   metrics: reports/mbm-repair-rounds/metrics.json
   methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@repair-rounds, toppra-torque-jerk]
+
+# The same comparison with seed 7.
+#   supernominal evaluate --section evaluate_mbm_repair_rounds_seed7
+evaluate_mbm_repair_rounds_seed7:
+  <<: *mbm_full
+  out: data/mbm/full-repair-rounds-seed7
+  report: reports/mbm-repair-rounds-seed7
+  metrics: reports/mbm-repair-rounds-seed7/metrics.json
+  methods: [diffusion-ddim/one-hot, diffusion-ddim/one-hot@repair-rounds, toppra-torque-jerk]
+  seed: 7

@@ -682,6 +682,24 @@ stages:
       - reports/mbm-repair-rounds/success.png:
           cache: false
 
+  # the same comparison with seed 7
+  evaluate_mbm_repair_rounds_seed7:
+    wdir: ..
+    cmd: supernominal evaluate --params params.yaml --section evaluate_mbm_repair_rounds_seed7
+    deps: *mbm_full_deps
+    params:
+      - evaluate_mbm_repair_rounds_seed7
+    outs:
+      - data/mbm/full-repair-rounds-seed7
+      - reports/mbm-repair-rounds-seed7/REPORT.md:
+          cache: false
+    metrics:
+      - reports/mbm-repair-rounds-seed7/metrics.json:
+          cache: false
+    plots:
+      - reports/mbm-repair-rounds-seed7/success.png:
+          cache: false
+
   # the same tasks: the scene models of data/mix and of data/mix-15k, random weights and toppra-torque
   evaluate_mbm_15k:
     wdir: ..
