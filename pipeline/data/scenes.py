@@ -365,20 +365,43 @@ def _hand_along(long_axis_yaw: float, rng) -> float:
     return float(-long_axis_yaw - np.pi / 2 + rng.choice([0.0, np.pi]) + rng.normal(0.0, 0.15))
 
 
-def _bin(rng, cfg: BinConfig, azimuth: float, label: str) -> tuple[list[Box], list[Place]]:
-    parts = _Parts()
+def _open_box(parts: _Parts, rng, cfg: BinConfig | CrateConfig) -> tuple[float, float, float, float, float]:
+    """A floor and four walls around an interior drawn from cfg (its inner size, wall thickness and
+    height), on the support or on a stand (cfg.stand_probability), centred at the local origin:
+    (interior x, interior y, wall thickness, wall height, height of the floor's top)."""
     ix, iy = _u(rng, cfg.inner_x_m), _u(rng, cfg.inner_y_m)
     wall, h = _u(rng, cfg.wall_m), _u(rng, cfg.wall_height_m)
     z0 = _u(rng, cfg.stand_height_m) if rng.random() < cfg.stand_probability else 0.0
     ox, oy = ix / 2 + wall, iy / 2 + wall
     if z0 > 0:
         parts.box((-ox, -oy, 0.0), (ox, oy, z0))
-    parts.box((-ox, -oy, z0), (ox, oy, z0 + wall))  # floor
-    parts.box((-ox, -oy, z0 + wall), (-ix / 2, oy, z0 + wall + h))
-    parts.box((ix / 2, -oy, z0 + wall), (ox, oy, z0 + wall + h))
-    parts.box((-ix / 2, -oy, z0 + wall), (ix / 2, -iy / 2, z0 + wall + h))
-    parts.box((-ix / 2, iy / 2, z0 + wall), (ix / 2, oy, z0 + wall + h))
-    floor = z0 + wall
+    floor, top = z0 + wall, z0 + wall + h
+    parts.box((-ox, -oy, z0), (ox, oy, floor))
+    parts.box((-ox, -oy, floor), (-ix / 2, oy, top))
+    parts.box((ix / 2, -oy, floor), (ox, oy, top))
+    parts.box((-ix / 2, -oy, floor), (ix / 2, -iy / 2, top))
+    parts.box((-ix / 2, iy / 2, floor), (ix / 2, oy, top))
+    return ix, iy, wall, h, floor
+
+
+def _one_or_two(rng, cfg: BinConfig | CrateConfig, build, second_probability: float, family: str) -> Scene:
+    """A scene of one structure `build(rng, cfg, azimuth, label)` around the robot, or of two
+    (probability `second_probability`) at least cfg.min_azimuth_gap_rad apart."""
+    azimuths = [_u(rng, cfg.azimuth_rad)]
+    if rng.random() < second_probability:
+        other = _u(rng, (cfg.min_azimuth_gap_rad, 2 * cfg.azimuth_rad[1] - cfg.min_azimuth_gap_rad))
+        azimuths.append((azimuths[0] + other + np.pi) % (2 * np.pi) - np.pi)
+    boxes, places = [support_box()], []
+    for k, azimuth in enumerate(azimuths):
+        b, p = build(rng, cfg, azimuth, f"{family} {k}")
+        boxes += b
+        places += p
+    return Scene(family, boxes, places)
+
+
+def _bin(rng, cfg: BinConfig, azimuth: float, label: str) -> tuple[list[Box], list[Place]]:
+    parts = _Parts()
+    ix, iy, _, _, floor = _open_box(parts, rng, cfg)
     lo = (-ix / 2 + 0.05, -iy / 2 + 0.05, floor + 0.02)
     hi = (ix / 2 - 0.05, iy / 2 - 0.05, floor + 0.07)
     yaw = _u(rng, (-np.pi, np.pi))
@@ -393,34 +416,14 @@ def _bin(rng, cfg: BinConfig, azimuth: float, label: str) -> tuple[list[Box], li
 
 def bin_scene(rng: np.random.Generator, cfg: BinConfig = BinConfig()) -> Scene:
     """One or two open bins on the support or on stands; places inside, approached from above."""
-    azimuths = [_u(rng, cfg.azimuth_rad)]
-    if rng.random() < cfg.second_bin_probability:
-        other = _u(rng, (cfg.min_azimuth_gap_rad, 2 * cfg.azimuth_rad[1] - cfg.min_azimuth_gap_rad))
-        azimuths.append((azimuths[0] + other + np.pi) % (2 * np.pi) - np.pi)
-    boxes, places = [support_box()], []
-    for k, azimuth in enumerate(azimuths):
-        b, p = _bin(rng, cfg, azimuth, f"bin {k}")
-        boxes += b
-        places += p
-    return Scene("bin", boxes, places)
+    return _one_or_two(rng, cfg, _bin, cfg.second_bin_probability, "bin")
 
 
 def _crate(rng, cfg: CrateConfig, azimuth: float, label: str) -> tuple[list[Box], list[Place]]:
     """One crate in its own frame (centre of its footprint at the origin): boxes and two places, the
     first against one of the walls (a divider counts as one), the second anywhere on the floor."""
     parts = _Parts()
-    ix, iy = _u(rng, cfg.inner_x_m), _u(rng, cfg.inner_y_m)
-    wall, h = _u(rng, cfg.wall_m), _u(rng, cfg.wall_height_m)
-    z0 = _u(rng, cfg.stand_height_m) if rng.random() < cfg.stand_probability else 0.0
-    ox, oy = ix / 2 + wall, iy / 2 + wall
-    if z0 > 0:
-        parts.box((-ox, -oy, 0.0), (ox, oy, z0))
-    floor, top = z0 + wall, z0 + wall + h
-    parts.box((-ox, -oy, z0), (ox, oy, floor))
-    parts.box((-ox, -oy, floor), (-ix / 2, oy, top))
-    parts.box((ix / 2, -oy, floor), (ox, oy, top))
-    parts.box((-ix / 2, -oy, floor), (ix / 2, -iy / 2, top))
-    parts.box((-ix / 2, iy / 2, floor), (ix / 2, oy, top))
+    ix, iy, wall, h, floor = _open_box(parts, rng, cfg)
     # the compartment the places are in: the whole interior, or one side of a divider across local x
     x_lo, x_hi = -ix / 2, ix / 2
     if ix > 0.32 and rng.random() < cfg.divider_probability:
@@ -451,16 +454,7 @@ def _crate(rng, cfg: CrateConfig, azimuth: float, label: str) -> tuple[list[Box]
 
 def crate_scene(rng: np.random.Generator, cfg: CrateConfig = CrateConfig()) -> Scene:
     """One or two deep crates on the support or on stands; places low inside, near the walls."""
-    azimuths = [_u(rng, cfg.azimuth_rad)]
-    if rng.random() < cfg.second_crate_probability:
-        other = _u(rng, (cfg.min_azimuth_gap_rad, 2 * cfg.azimuth_rad[1] - cfg.min_azimuth_gap_rad))
-        azimuths.append((azimuths[0] + other + np.pi) % (2 * np.pi) - np.pi)
-    boxes, places = [support_box()], []
-    for k, azimuth in enumerate(azimuths):
-        b, p = _crate(rng, cfg, azimuth, f"crate {k}")
-        boxes += b
-        places += p
-    return Scene("crate", boxes, places)
+    return _one_or_two(rng, cfg, _crate, cfg.second_crate_probability, "crate")
 
 
 def _footprint_distance(xy: np.ndarray, centers: np.ndarray, halves: np.ndarray, yaws: np.ndarray) -> np.ndarray:
