@@ -106,7 +106,6 @@ def test_goal_is_inside_the_structure(scene_tasks, family):
         assert ray_hit(tcp, DOWN, boxes) <= 0.1 + 1e-9  # low in the crate
         walls = [ray_hit(tcp, d, boxes) for d in horizontal_directions(64)]
         assert min(walls) >= 0.03  # the hand's room
-
     if family == "clutter":
         objects = [b for b in boxes if max(b.half_extents[:2]) < 0.1]
         near = [b for b in objects if np.hypot(*(np.asarray(b.center[:2]) - tcp[:2])) < 0.35]

@@ -208,15 +208,13 @@ class Refiner:
         `repair_avoid_rounds`, a repair that collides is moved out of collision again (`avoided_paths`)
         and, where that frees it, repaired again, round after round: the path that comes free last
         replaces the original (which is kept where no round frees a path)."""
-        q, dq, ddq = profiles
-        trying = np.arange(len(q))  # the paths whose repair is still to be tried, and their current profiles
-        current = profiles
+        q, dq, ddq = (p.copy() for p in profiles)
+        trying = np.arange(len(q))  # the paths whose repair is still to be tried
         for round_ in range(self.config.repair_avoid_rounds + 1):
+            current = q[trying], dq[trying], ddq[trying]
             fixed = repaired_profiles(task, *current, self.dynamics, self.config, self._repair_metric)
             if fixed[0] is current[0]:
                 break
-            if q is profiles[0]:
-                q, dq, ddq = q.copy(), dq.copy(), ddq.copy()
             colliding = []
             for j, row in enumerate(trying):
                 if np.array_equal(fixed[0][j], current[0][j]):
@@ -227,18 +225,16 @@ class Refiner:
                     colliding.append(j)
             if not colliding or round_ == self.config.repair_avoid_rounds or time.perf_counter() >= deadline:
                 break
-            freed = [], [], [], []
+            freed = []  # free again, maybe above the static torque limits: repaired next round
             for rows, moved in avoided_paths(task, fixed[0][colliding], self.config, self.sphere_model, deadline):
                 for k, r in enumerate(rows):
                     if first_collision(task, moved[0][k]) < 0:
-                        for out, x in zip(freed, (trying[colliding[r]], *(m[k] for m in moved))):
-                            out.append(x)
-            if not freed[0]:
+                        row = trying[colliding[r]]
+                        q[row], dq[row], ddq[row] = moved[0][k], moved[1][k], moved[2][k]
+                        freed.append(row)
+            if not freed:
                 break
-            for row, qq, dd, aa in zip(*freed):  # free, maybe above the static torque limits: repaired next round
-                q[row], dq[row], ddq[row] = qq, dd, aa
-            trying = np.array(freed[0])
-            current = tuple(np.stack(f) for f in freed[1:])
+            trying = np.array(freed)
         return q, dq, ddq
 
     def _retreats(self, task: Task):
